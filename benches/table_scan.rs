@@ -1,0 +1,98 @@
+//! Table scan throughput (entries/s and GB/s) for several code sizes, next to the
+//! machine's memory bandwidth measured in the same run (a large memcpy, and a plain
+//! streaming read, which is what a scan does).
+//!
+//! `cargo bench --bench table_scan` — results in target/criterion and on stdout.
+
+use std::hint::black_box;
+
+use ceusp_edge::descriptor::QueryCode;
+use ceusp_edge::geo::GeoPoint;
+use ceusp_edge::search::{top_k, TopK};
+use ceusp_edge::table::{Gallery, TableBuilder, TableMeta, TableView};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+
+/// Each table is about this large, well past the last-level cache.
+const TABLE_BYTES: usize = 48 << 20;
+
+struct Lcg(u64);
+impl Lcg {
+    fn next_f32(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    }
+}
+
+fn build(dim: usize, rng: &mut Lcg) -> Vec<u8> {
+    let stride = ceusp_edge::table::format::entry_stride(dim);
+    let n = TABLE_BYTES / stride;
+    let origin = GeoPoint::from_degrees(30.3, 120.3).unwrap();
+    let mut b = TableBuilder::new(TableMeta::new(origin), dim);
+    let mut v = vec![0f32; dim];
+    for i in 0..n {
+        v.iter_mut().for_each(|x| *x = rng.next_f32());
+        let p = GeoPoint::from_degrees(
+            30.3 + (i % 1000) as f64 * 1e-5,
+            120.3 + (i / 1000) as f64 * 1e-5,
+        )
+        .unwrap();
+        b.push(i as u32, p, &v).unwrap();
+    }
+    b.build().unwrap()
+}
+
+fn scan<const D: usize>(c: &mut Criterion, rng: &mut Lcg) {
+    let image = build(D, rng);
+    let view = TableView::parse(&image).unwrap();
+    let q: Vec<f32> = (0..D).map(|_| rng.next_f32()).collect();
+    let q = QueryCode::<D>::quantize(&q).unwrap();
+    let mut g = c.benchmark_group("table_scan");
+    g.throughput(Throughput::Bytes(image.len() as u64));
+    g.bench_function(format!("d{D}_n{}_bytes", view.len()), |b| {
+        b.iter(|| black_box(top_k::<_, 10>(&view, &black_box(q.as_query()), None).unwrap()))
+    });
+    g.throughput(Throughput::Elements(view.len() as u64));
+    g.bench_function(format!("d{D}_n{}_entries", view.len()), |b| {
+        b.iter(|| {
+            let t: TopK<10> = top_k(&view, &black_box(q.as_query()), None).unwrap();
+            black_box(t)
+        })
+    });
+    g.finish();
+}
+
+fn memory(c: &mut Criterion) {
+    let src = vec![1u8; TABLE_BYTES];
+    let mut dst = vec![0u8; TABLE_BYTES];
+    let mut g = c.benchmark_group("memory");
+    g.throughput(Throughput::Bytes(TABLE_BYTES as u64));
+    g.bench_function("memcpy_48MiB", |b| {
+        b.iter(|| dst.copy_from_slice(black_box(&src)))
+    });
+    let words: Vec<u64> = vec![1; TABLE_BYTES / 8];
+    g.bench_function("stream_read_48MiB", |b| {
+        b.iter(|| black_box(words.iter().fold(0u64, |a, &w| a.wrapping_add(w))))
+    });
+    g.finish();
+}
+
+fn scans(c: &mut Criterion) {
+    let mut rng = Lcg(0x5eed);
+    memory(c);
+    scan::<2560>(c, &mut rng);
+    scan::<512>(c, &mut rng);
+    scan::<128>(c, &mut rng);
+    scan::<64>(c, &mut rng);
+    scan::<32>(c, &mut rng);
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(10).warm_up_time(std::time::Duration::from_secs(1))
+        .measurement_time(std::time::Duration::from_secs(3));
+    targets = scans
+}
+criterion_main!(benches);

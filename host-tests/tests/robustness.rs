@@ -1,0 +1,85 @@
+//! No byte sequence makes the parser or a search over what it accepts panic — the
+//! property the `fuzz/` target checks at depth; this runs a fixed budget in CI.
+
+use ceusp_edge::descriptor::{Query, QueryCode};
+use ceusp_edge::geo::GeoPoint;
+use ceusp_edge::localize::Localizer;
+use ceusp_edge::search::{top_k, GeoWindow, TopK};
+use ceusp_edge::table::{format, Gallery, TableView};
+use proptest::prelude::*;
+
+const EXAMPLE: &[u8] = include_bytes!("../fixtures/table_v1_example.bin");
+
+/// Parse, and if accepted, search and localize: what firmware does with a received image.
+fn exercise(bytes: &[u8]) {
+    if let Ok(view) = TableView::parse(bytes) {
+        let codes: Vec<i8> = (0..view.code_len())
+            .map(|i| (i as i8).wrapping_mul(37))
+            .collect();
+        let q = Query::new(&codes, 0.01).unwrap();
+        let w = GeoWindow {
+            centre: view.meta().reference,
+            radius_m: 500.0,
+        };
+        for window in [None, Some(&w)] {
+            let top: TopK<5> = top_k(&view, &q, window).unwrap();
+            let _ = Localizer::default().fix(&top);
+        }
+    }
+}
+
+fn resealed(mut b: Vec<u8>) -> Vec<u8> {
+    if b.len() >= 4 {
+        let n = b.len() - 4;
+        let crc = format::CRC.checksum(&b[..n]);
+        b[n..].copy_from_slice(&crc.to_le_bytes());
+    }
+    b
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    #[test]
+    fn arbitrary_bytes(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        exercise(&bytes);
+        exercise(&resealed(bytes));
+    }
+
+    /// Valid image with random byte edits, CRC re-sealed so the field checks are reached.
+    #[test]
+    fn mutated_valid_image(edits in proptest::collection::vec((0usize..EXAMPLE.len(), any::<u8>()), 1..6), cut in 0usize..16) {
+        let mut b = EXAMPLE.to_vec();
+        for (at, v) in edits {
+            b[at] = v;
+        }
+        let b = resealed(b);
+        exercise(&b);
+        exercise(&b[..b.len() - cut]);
+    }
+}
+
+#[test]
+fn extreme_queries_on_a_valid_table() {
+    let view = TableView::parse(EXAMPLE).unwrap();
+    for codes in [[127i8; 6], [-128i8; 6], [0; 6]] {
+        for scale in [0.0, f32::MAX, f32::MIN_POSITIVE] {
+            let q = Query::new(&codes, scale).unwrap();
+            let top: TopK<3> = top_k(&view, &q, None).unwrap();
+            assert_eq!(top.len(), 3);
+            let fix = Localizer::default().fix(&top).unwrap();
+            assert!(fix.confidence.is_finite() || scale == f32::MAX);
+        }
+    }
+    let far = GeoWindow {
+        centre: GeoPoint::from_degrees(-45.0, 10.0).unwrap(),
+        radius_m: 1e7,
+    };
+    let q = QueryCode::<6>::quantize(&[1.0; 6]).unwrap();
+    let _: TopK<3> = top_k(&view, &q.as_query(), Some(&far)).unwrap();
+    let huge = GeoWindow {
+        centre: GeoPoint::from_degrees(89.9, 179.9).unwrap(),
+        radius_m: f64::MAX,
+    };
+    let _: TopK<3> = top_k(&view, &q.as_query(), Some(&huge)).unwrap();
+}

@@ -1,0 +1,271 @@
+//! Exact top-K search over a [`Gallery`] by int8 similarity.
+//!
+//! Score of entry *e* for query *q*: `dot(q.codes, e.codes) · q.scale · e.scale`, an
+//! estimate of the cosine similarity of the two descriptors. Results are sorted by score,
+//! highest first; equal scores keep table order (lower entry index first), so the result
+//! is a pure function of the table and the query — the same on a host and on a Cortex-M.
+
+use core::fmt;
+
+use crate::descriptor::{dot_i8_same_len, Query};
+use crate::geo::{GeoPoint, LocalFrame};
+use crate::table::Gallery;
+
+/// One search hit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Match {
+    /// Entry index in the table.
+    pub index: u32,
+    /// The tile's id.
+    pub tile_id: u32,
+    /// The tile's centre.
+    pub position: GeoPoint,
+    /// Estimated cosine similarity.
+    pub score: f32,
+    /// The exact integer dot product of the codes.
+    pub dot: i32,
+}
+
+/// The best `K` matches, best first.
+pub type TopK<const K: usize> = heapless::Vec<Match, K>;
+
+/// Restricts a search to tiles within `radius_m` metres of `centre` — e.g. around the
+/// position a tracker predicts. Distances use a [`LocalFrame`] about the centre.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GeoWindow {
+    /// Centre of the window.
+    pub centre: GeoPoint,
+    /// Radius in metres (≥ 0).
+    pub radius_m: f64,
+}
+
+/// Why a search could not run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SearchError {
+    /// The query code's length differs from the table's code length.
+    DimensionMismatch {
+        /// The table's code length.
+        expected: usize,
+        /// The query's code length.
+        found: usize,
+    },
+    /// The window radius is negative or not finite.
+    BadWindow,
+}
+
+impl fmt::Display for SearchError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SearchError::DimensionMismatch { expected, found } => {
+                write!(
+                    f,
+                    "query code has {found} bytes, table codes have {expected}"
+                )
+            }
+            SearchError::BadWindow => f.write_str("search window radius must be finite and >= 0"),
+        }
+    }
+}
+
+impl core::error::Error for SearchError {}
+
+impl crate::Error for SearchError {
+    fn kind(&self) -> crate::ErrorKind {
+        match self {
+            SearchError::DimensionMismatch { .. } => crate::ErrorKind::DimensionMismatch,
+            SearchError::BadWindow => crate::ErrorKind::InvalidInput,
+        }
+    }
+}
+
+/// A precomputed window test: an integer bounding box first, then the exact distance.
+struct WindowTest {
+    frame: LocalFrame,
+    radius2: f64,
+    lat_lo: i64,
+    lat_hi: i64,
+    lon_e7_span: i64,
+    lon_centre: i64,
+}
+
+impl WindowTest {
+    fn new(w: &GeoWindow) -> Result<Self, SearchError> {
+        if w.radius_m.is_nan() || w.radius_m < 0.0 || w.radius_m.is_infinite() {
+            return Err(SearchError::BadWindow);
+        }
+        let frame = LocalFrame::new(w.centre);
+        let m_per_e7_lat =
+            crate::geo::EARTH_RADIUS_M * core::f64::consts::PI / 180.0 / crate::geo::E7;
+        let cos_lat = libm::cos(w.centre.lat_deg().to_radians()).max(1e-9);
+        // +1 unit of slack so rounding never excludes a tile the exact test would keep.
+        let dlat = (w.radius_m / m_per_e7_lat) as i64 + 1;
+        let dlon = ((w.radius_m / (m_per_e7_lat * cos_lat)) as i64 + 1).min(3_600_000_000);
+        Ok(WindowTest {
+            frame,
+            radius2: w.radius_m * w.radius_m,
+            lat_lo: w.centre.lat_e7() as i64 - dlat,
+            lat_hi: w.centre.lat_e7() as i64 + dlat,
+            lon_e7_span: dlon,
+            lon_centre: w.centre.lon_e7() as i64,
+        })
+    }
+
+    fn contains(&self, p: GeoPoint) -> bool {
+        let lat = p.lat_e7() as i64;
+        if lat < self.lat_lo || lat > self.lat_hi {
+            return false;
+        }
+        let mut dlon = (p.lon_e7() as i64 - self.lon_centre).abs();
+        if dlon > 1_800_000_000 {
+            dlon = 3_600_000_000 - dlon;
+        }
+        if dlon > self.lon_e7_span {
+            return false;
+        }
+        let l = self.frame.to_local(p);
+        l.east_m * l.east_m + l.north_m * l.north_m <= self.radius2
+    }
+}
+
+/// The `K` best entries of `gallery` for `query`, optionally within `window`.
+///
+/// Returns fewer than `K` matches when the table (or the window) holds fewer tiles.
+pub fn top_k<G: Gallery + ?Sized, const K: usize>(
+    gallery: &G,
+    query: &Query<'_>,
+    window: Option<&GeoWindow>,
+) -> Result<TopK<K>, SearchError> {
+    let code_len = gallery.code_len();
+    if query.codes().len() != code_len {
+        return Err(SearchError::DimensionMismatch {
+            expected: code_len,
+            found: query.codes().len(),
+        });
+    }
+    let window = window.map(WindowTest::new).transpose()?;
+    let mut top: TopK<K> = heapless::Vec::new();
+    if K == 0 {
+        return Ok(top);
+    }
+    for i in 0..gallery.len() {
+        let Some(e) = gallery.entry(i) else { break };
+        if let Some(w) = &window {
+            if !w.contains(e.position) {
+                continue;
+            }
+        }
+        let dot = dot_i8_same_len(query.codes(), e.codes);
+        let score = dot as f32 * e.scale * query.scale();
+        let m = Match {
+            index: i as u32,
+            tile_id: e.tile_id,
+            position: e.position,
+            score,
+            dot,
+        };
+        insert(&mut top, m);
+    }
+    Ok(top)
+}
+
+/// Inserts `m` keeping `top` sorted by score (desc), earlier entries first on ties.
+fn insert<const K: usize>(top: &mut TopK<K>, m: Match) {
+    if top.is_full() {
+        match top.last() {
+            // Strictly better only: an equal score never displaces an earlier entry.
+            Some(last) if m.score > last.score => {
+                top.pop();
+            }
+            _ => return,
+        }
+    }
+    let at = top
+        .iter()
+        .position(|t| t.score < m.score)
+        .unwrap_or(top.len());
+    // Cannot fail: there is room (not full, or one was just popped).
+    let _ = top.insert(at, m);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::descriptor::QueryCode;
+    use crate::table::{RamTable, TableMeta};
+
+    fn gp(lat: f64, lon: f64) -> GeoPoint {
+        GeoPoint::from_degrees(lat, lon).unwrap()
+    }
+
+    fn table() -> RamTable<16, 3> {
+        let mut t = RamTable::new(TableMeta::new(gp(30.0, 120.0)));
+        t.insert(10, gp(30.000, 120.000), &[1.0, 0.0, 0.0]).unwrap();
+        t.insert(11, gp(30.001, 120.000), &[0.9, 0.1, 0.0]).unwrap();
+        t.insert(12, gp(30.010, 120.000), &[1.0, 0.0, 0.0]).unwrap(); // ties with 10
+        t.insert(13, gp(30.000, 120.010), &[0.0, 1.0, 0.0]).unwrap();
+        t.insert(14, gp(30.000, 120.020), &[0.0, 0.0, 1.0]).unwrap();
+        t
+    }
+
+    #[test]
+    fn sorted_with_deterministic_ties() {
+        let t = table();
+        let q = QueryCode::<3>::quantize(&[1.0, 0.0, 0.0]).unwrap();
+        let top: TopK<3> = top_k(&t, &q.as_query(), None).unwrap();
+        let ids: heapless::Vec<u32, 3> = top.iter().map(|m| m.tile_id).collect();
+        assert_eq!(&ids[..], &[10, 12, 11]);
+        assert_eq!(top[0].score, top[1].score);
+        assert!((top[0].score - 1.0).abs() < 1e-6);
+        // K larger than the table.
+        let top: TopK<8> = top_k(&t, &q.as_query(), None).unwrap();
+        assert_eq!(top.len(), 5);
+        assert!(top.windows(2).all(|w| w[0].score >= w[1].score));
+        let top: TopK<0> = top_k(&t, &q.as_query(), None).unwrap();
+        assert!(top.is_empty());
+    }
+
+    #[test]
+    fn window_restricts_scan() {
+        let t = table();
+        let q = QueryCode::<3>::quantize(&[1.0, 0.0, 0.0]).unwrap();
+        // 200 m around tile 10: tiles 10 and 11 (111 m north) only.
+        let w = GeoWindow {
+            centre: gp(30.0, 120.0),
+            radius_m: 200.0,
+        };
+        let top: TopK<5> = top_k(&t, &q.as_query(), Some(&w)).unwrap();
+        let ids: heapless::Vec<u32, 5> = top.iter().map(|m| m.tile_id).collect();
+        assert_eq!(&ids[..], &[10, 11]);
+        // Boundary: 11 is 111.2 m away.
+        let w = GeoWindow {
+            centre: gp(30.0, 120.0),
+            radius_m: 111.0,
+        };
+        let top: TopK<5> = top_k(&t, &q.as_query(), Some(&w)).unwrap();
+        assert_eq!(top.len(), 1);
+        let bad = GeoWindow {
+            centre: gp(30.0, 120.0),
+            radius_m: f64::NAN,
+        };
+        assert_eq!(
+            top_k::<_, 2>(&t, &q.as_query(), Some(&bad)),
+            Err(SearchError::BadWindow)
+        );
+    }
+
+    #[test]
+    fn dimension_mismatch() {
+        let t = table();
+        let q = QueryCode::<4>::quantize(&[1.0, 0.0, 0.0, 0.0]).unwrap();
+        assert_eq!(
+            top_k::<_, 2>(&t, &q.as_query(), None),
+            Err(SearchError::DimensionMismatch {
+                expected: 3,
+                found: 4
+            })
+        );
+    }
+}

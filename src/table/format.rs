@@ -1,0 +1,311 @@
+//! Byte layout of the flash table, version 1 (normative text: `FORMAT.md`).
+//!
+//! ```text
+//! offset  size  field
+//! 0       96    header (below)
+//! 96      P     codec parameters (P = params_len, a multiple of 4; 0 for Int8)
+//! 96+P    N·S   N entry records of S = entry_stride bytes each
+//! end-4   4     CRC-32 (ISO-HDLC, as zlib) of every byte before it, u32 LE
+//! ```
+//! Every multi-byte field is little-endian; every section starts at a multiple of 4 from
+//! the start of the image. The parser reads fields byte-wise, so it needs no alignment at
+//! all; placing the image at a 4-byte boundary in flash keeps the codes word-aligned.
+
+use super::{Codec, EntryRef, Field, TableError, TableMeta};
+use crate::descriptor::MAX_DIM;
+use crate::geo::GeoPoint;
+
+/// First 8 bytes of every table.
+pub const MAGIC: [u8; 8] = *b"CEUSPTBL";
+/// The format version this build writes and reads.
+pub const VERSION: u16 = 1;
+/// Header bytes in version 1.
+pub const HEADER_LEN: usize = 96;
+/// Bytes of an entry record before its code: tile id, lat, lon, scale.
+pub const ENTRY_FIXED_LEN: usize = 16;
+/// Trailing CRC bytes.
+pub const CRC_LEN: usize = 4;
+/// The CRC-32 used (polynomial 0x04C11DB7 reflected, init/xorout 0xFFFFFFFF; zlib's `crc32`).
+pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Header byte offsets.
+pub mod offset {
+    /// `[u8; 8]` magic.
+    pub const MAGIC: usize = 0;
+    /// `u16` format version.
+    pub const VERSION: usize = 8;
+    /// `u16` header length in bytes.
+    pub const HEADER_LEN: usize = 10;
+    /// `u8` codec id.
+    pub const CODEC: usize = 12;
+    /// `u8` reserved, 0.
+    pub const RESERVED0: usize = 13;
+    /// `u16` flags, 0 in version 1.
+    pub const FLAGS: usize = 14;
+    /// `u32` descriptor dimension.
+    pub const DESCRIPTOR_DIM: usize = 16;
+    /// `u32` code bytes per entry.
+    pub const CODE_LEN: usize = 20;
+    /// `u32` bytes per entry record.
+    pub const ENTRY_STRIDE: usize = 24;
+    /// `u32` number of entries.
+    pub const ENTRY_COUNT: usize = 28;
+    /// `u32` codec parameter bytes.
+    pub const PARAMS_LEN: usize = 32;
+    /// `i32` reference latitude, degrees × 10⁷.
+    pub const REF_LAT_E7: usize = 36;
+    /// `i32` reference longitude, degrees × 10⁷.
+    pub const REF_LON_E7: usize = 40;
+    /// `u32` reserved, 0.
+    pub const RESERVED1: usize = 44;
+    /// `u64` build time, Unix seconds.
+    pub const CREATED_UNIX_S: usize = 48;
+    /// `[u8; 32]` SHA-256 of the model file.
+    pub const MODEL_SHA256: usize = 56;
+    /// `[u8; 8]` reserved, 0.
+    pub const RESERVED2: usize = 88;
+}
+
+/// Entry record byte offsets (from the record start).
+pub mod entry_offset {
+    /// `u32` tile id.
+    pub const TILE_ID: usize = 0;
+    /// `i32` latitude, degrees × 10⁷.
+    pub const LAT_E7: usize = 4;
+    /// `i32` longitude, degrees × 10⁷.
+    pub const LON_E7: usize = 8;
+    /// `f32` code scale (finite, ≥ 0).
+    pub const SCALE: usize = 12;
+    /// `code_len` code bytes (int8), then zero padding to the stride.
+    pub const CODE: usize = 16;
+}
+
+/// Record stride for a code length: fixed part plus code rounded up to 4 bytes.
+pub const fn entry_stride(code_len: usize) -> usize {
+    ENTRY_FIXED_LEN + code_len.div_ceil(4) * 4
+}
+
+/// Total image size for `count` entries, or `None` on overflow.
+pub fn image_len(params_len: usize, stride: usize, count: usize) -> Option<usize> {
+    HEADER_LEN
+        .checked_add(params_len)?
+        .checked_add(stride.checked_mul(count)?)?
+        .checked_add(CRC_LEN)
+}
+
+pub(crate) fn read_u16(b: &[u8], at: usize) -> u16 {
+    let mut a = [0u8; 2];
+    if let Some(s) = b.get(at..at + 2) {
+        a.copy_from_slice(s);
+    }
+    u16::from_le_bytes(a)
+}
+
+pub(crate) fn read_u32(b: &[u8], at: usize) -> u32 {
+    let mut a = [0u8; 4];
+    if let Some(s) = b.get(at..at + 4) {
+        a.copy_from_slice(s);
+    }
+    u32::from_le_bytes(a)
+}
+
+pub(crate) fn read_u64(b: &[u8], at: usize) -> u64 {
+    let mut a = [0u8; 8];
+    if let Some(s) = b.get(at..at + 8) {
+        a.copy_from_slice(s);
+    }
+    u64::from_le_bytes(a)
+}
+
+/// Decoded version-1 header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Header {
+    pub meta: TableMeta,
+    pub descriptor_dim: usize,
+    pub code_len: usize,
+    pub stride: usize,
+    pub count: usize,
+    pub params_len: usize,
+}
+
+impl Header {
+    /// Decodes and checks the header; `bytes` is the whole image.
+    pub fn decode(bytes: &[u8]) -> Result<Self, TableError> {
+        let fixed_min = HEADER_LEN + CRC_LEN;
+        if bytes.len() < fixed_min {
+            // A short blob with the wrong magic is a foreign file, not a truncated table.
+            let n = bytes.len().min(MAGIC.len());
+            if bytes[..n] != MAGIC[..n] {
+                return Err(TableError::BadMagic);
+            }
+            return Err(TableError::Truncated {
+                needed: fixed_min,
+                found: bytes.len(),
+            });
+        }
+        if bytes[offset::MAGIC..offset::MAGIC + 8] != MAGIC {
+            return Err(TableError::BadMagic);
+        }
+        let version = read_u16(bytes, offset::VERSION);
+        if version != VERSION {
+            return Err(TableError::UnsupportedVersion(version));
+        }
+        if read_u16(bytes, offset::HEADER_LEN) as usize != HEADER_LEN {
+            return Err(TableError::BadField(Field::HeaderLen));
+        }
+        let codec_id = bytes[offset::CODEC];
+        let codec = Codec::from_id(codec_id).ok_or(TableError::UnsupportedCodec(codec_id))?;
+        let reserved_zero = bytes[offset::RESERVED0] == 0
+            && read_u16(bytes, offset::FLAGS) == 0
+            && read_u32(bytes, offset::RESERVED1) == 0
+            && read_u64(bytes, offset::RESERVED2) == 0;
+        if !reserved_zero {
+            return Err(TableError::BadField(Field::Reserved));
+        }
+        let descriptor_dim = read_u32(bytes, offset::DESCRIPTOR_DIM) as usize;
+        if descriptor_dim == 0 || descriptor_dim > MAX_DIM {
+            return Err(TableError::BadField(Field::DescriptorDim));
+        }
+        let code_len = read_u32(bytes, offset::CODE_LEN) as usize;
+        if code_len != codec.code_len(descriptor_dim) {
+            return Err(TableError::BadField(Field::CodeLen));
+        }
+        let stride = read_u32(bytes, offset::ENTRY_STRIDE) as usize;
+        if stride != entry_stride(code_len) {
+            return Err(TableError::BadField(Field::EntryStride));
+        }
+        let params_len = read_u32(bytes, offset::PARAMS_LEN) as usize;
+        let expected_params = match codec {
+            Codec::Int8 => 0,
+        };
+        if params_len != expected_params {
+            return Err(TableError::BadField(Field::CodecParams));
+        }
+        let reference = GeoPoint::from_e7(
+            read_u32(bytes, offset::REF_LAT_E7) as i32,
+            read_u32(bytes, offset::REF_LON_E7) as i32,
+        )
+        .map_err(|_| TableError::BadField(Field::Reference))?;
+        let count = read_u32(bytes, offset::ENTRY_COUNT) as usize;
+        let mut model_sha256 = [0u8; 32];
+        model_sha256.copy_from_slice(&bytes[offset::MODEL_SHA256..offset::MODEL_SHA256 + 32]);
+        Ok(Header {
+            meta: TableMeta {
+                codec,
+                reference,
+                created_unix_s: read_u64(bytes, offset::CREATED_UNIX_S),
+                model_sha256,
+            },
+            descriptor_dim,
+            code_len,
+            stride,
+            count,
+            params_len,
+        })
+    }
+
+    /// Writes the header into `out[..HEADER_LEN]` (caller guarantees the length).
+    fn encode(&self, out: &mut [u8]) {
+        let h = &mut out[..HEADER_LEN];
+        h.fill(0);
+        h[offset::MAGIC..offset::MAGIC + 8].copy_from_slice(&MAGIC);
+        h[offset::VERSION..offset::VERSION + 2].copy_from_slice(&VERSION.to_le_bytes());
+        h[offset::HEADER_LEN..offset::HEADER_LEN + 2]
+            .copy_from_slice(&(HEADER_LEN as u16).to_le_bytes());
+        h[offset::CODEC] = self.meta.codec.id();
+        let put32 =
+            |h: &mut [u8], at: usize, v: u32| h[at..at + 4].copy_from_slice(&v.to_le_bytes());
+        put32(h, offset::DESCRIPTOR_DIM, self.descriptor_dim as u32);
+        put32(h, offset::CODE_LEN, self.code_len as u32);
+        put32(h, offset::ENTRY_STRIDE, self.stride as u32);
+        put32(h, offset::ENTRY_COUNT, self.count as u32);
+        put32(h, offset::PARAMS_LEN, self.params_len as u32);
+        put32(h, offset::REF_LAT_E7, self.meta.reference.lat_e7() as u32);
+        put32(h, offset::REF_LON_E7, self.meta.reference.lon_e7() as u32);
+        h[offset::CREATED_UNIX_S..offset::CREATED_UNIX_S + 8]
+            .copy_from_slice(&self.meta.created_unix_s.to_le_bytes());
+        h[offset::MODEL_SHA256..offset::MODEL_SHA256 + 32].copy_from_slice(&self.meta.model_sha256);
+    }
+}
+
+/// Decodes entry record `rec` (exactly `stride` bytes). `None` if a field is invalid.
+pub(crate) fn decode_entry(rec: &[u8], code_len: usize) -> Option<EntryRef<'_>> {
+    let position = GeoPoint::from_e7(
+        read_u32(rec, entry_offset::LAT_E7) as i32,
+        read_u32(rec, entry_offset::LON_E7) as i32,
+    )
+    .ok()?;
+    let scale = f32::from_le_bytes(read_u32(rec, entry_offset::SCALE).to_le_bytes());
+    if !scale.is_finite() || scale < 0.0 {
+        return None;
+    }
+    let codes = rec.get(entry_offset::CODE..entry_offset::CODE + code_len)?;
+    Some(EntryRef {
+        tile_id: read_u32(rec, entry_offset::TILE_ID),
+        position,
+        scale,
+        codes: bytemuck::cast_slice(codes),
+    })
+}
+
+fn encode_entry(e: &EntryRef<'_>, rec: &mut [u8]) {
+    rec.fill(0);
+    rec[0..4].copy_from_slice(&e.tile_id.to_le_bytes());
+    rec[4..8].copy_from_slice(&e.position.lat_e7().to_le_bytes());
+    rec[8..12].copy_from_slice(&e.position.lon_e7().to_le_bytes());
+    rec[12..16].copy_from_slice(&e.scale.to_le_bytes());
+    rec[16..16 + e.codes.len()].copy_from_slice(bytemuck::cast_slice(e.codes));
+}
+
+/// Serialises a table into `out`; returns the number of bytes written.
+///
+/// The one writer behind both `RamTable::write_to` and the std `TableBuilder`.
+/// Every entry's code must be `codec.code_len(descriptor_dim)` long.
+pub(crate) fn write_image<'a>(
+    meta: &TableMeta,
+    descriptor_dim: usize,
+    entries: impl ExactSizeIterator<Item = EntryRef<'a>>,
+    out: &mut [u8],
+) -> Result<usize, TableError> {
+    let count = entries.len();
+    if count == 0 {
+        return Err(TableError::Empty);
+    }
+    if count > u32::MAX as usize {
+        return Err(TableError::SizeOverflow);
+    }
+    let code_len = meta.codec.code_len(descriptor_dim);
+    let stride = entry_stride(code_len);
+    let total = image_len(0, stride, count).ok_or(TableError::SizeOverflow)?;
+    if out.len() < total {
+        return Err(TableError::Capacity {
+            capacity: out.len(),
+        });
+    }
+    let header = Header {
+        meta: *meta,
+        descriptor_dim,
+        code_len,
+        stride,
+        count,
+        params_len: 0,
+    };
+    header.encode(out);
+    for (i, e) in entries.take(count).enumerate() {
+        if e.codes.len() != code_len {
+            return Err(TableError::DimensionMismatch {
+                expected: code_len,
+                found: e.codes.len(),
+            });
+        }
+        if !e.scale.is_finite() || e.scale < 0.0 {
+            return Err(TableError::BadEntry { index: i as u32 });
+        }
+        let at = HEADER_LEN + i * stride;
+        encode_entry(&e, &mut out[at..at + stride]);
+    }
+    let body = total - CRC_LEN;
+    let crc = CRC.checksum(&out[..body]);
+    out[body..total].copy_from_slice(&crc.to_le_bytes());
+    Ok(total)
+}
