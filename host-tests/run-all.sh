@@ -15,13 +15,21 @@ FUZZ_SECONDS="${FUZZ_SECONDS:-30}"
 THUMB=thumbv7em-none-eabihf
 step() { printf '\n==> %s\n' "$*"; }
 
-step "setup: rustup target $THUMB"
+step "setup: rustup target $THUMB, llvm-tools, qemu-system-arm, defmt-print"
 rustup target list --installed | grep -qx "$THUMB" || rustup target add "$THUMB"
-rustup component list --installed | grep -q '^rustfmt' || rustup component add rustfmt
-rustup component list --installed | grep -q '^clippy' || rustup component add clippy
+for c in rustfmt clippy llvm-tools; do
+  rustup component list --installed | grep -q "^$c" || rustup component add "$c"
+done
+if ! command -v qemu-system-arm >/dev/null; then
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm >/dev/null
+fi
+command -v defmt-print >/dev/null || cargo install defmt-print --locked --version 1.2.0
+FW_OUT="$CARGO_TARGET_DIR/firmware-fixture"
+FW_ELF="$CARGO_TARGET_DIR/$THUMB/release/ceusp-firmware-example"
 
 step "cargo fmt --check"
 cargo fmt --all -- --check
+(cd firmware-example && cargo fmt -- --check)
 
 step "clippy: host, all features"
 cargo clippy --workspace --all-targets --all-features -- -D warnings
@@ -32,18 +40,34 @@ cargo clippy -p ceusp-edge --lib --no-default-features --features defmt --target
 step "build: the no_std core for $THUMB"
 cargo build -p ceusp-edge --lib --release --no-default-features --target "$THUMB"
 
-step "tests: unit, doc and host-tests (release: the property tests quantize 2560-d galleries)"
+step "firmware: the table fixture, then builds with a good and a corrupt table"
+cargo run --release -q -p host-tests --bin firmware-fixture -- "$FW_OUT"
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo clippy --release -- -D warnings)
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo build --release --no-default-features --features rtt)
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table-corrupt.bin" cargo build --release)
+cp "$FW_ELF" "$FW_OUT/firmware-corrupt.elf"
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo build --release)
+cp "$FW_ELF" "$FW_OUT/firmware.elf"
+export CEUSP_FIRMWARE_ELF="$FW_OUT/firmware.elf" CEUSP_FIRMWARE_ELF_CORRUPT="$FW_OUT/firmware-corrupt.elf"
+export CEUSP_TABLE="$FW_OUT/table.bin" CEUSP_FW_REPORT="$FW_OUT/report.json"
+
+step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (release: the property tests quantize 2560-d galleries)"
 cargo test --workspace --release --all-features
 
+step "firmware resources (compare with firmware-example/RESOURCES.md)"
+bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"
+
 step "main job smoke run: the quickstart example"
-cargo run --release --example quickstart
+cargo run --release -p host-tests --example quickstart
 
 if [ "$FUZZ_SECONDS" -gt 0 ]; then
-  step "fuzz smoke run: table_parse for ${FUZZ_SECONDS}s"
+  step "fuzz smoke runs: table_parse and frame_decoder, ${FUZZ_SECONDS}s each"
   command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --version 0.13.2
   # cargo-fuzz needs nightly-only flags (sanitizers); the machine has one stable toolchain.
-  (cd fuzz && RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR="$CARGO_TARGET_DIR/fuzz" \
-    cargo fuzz run table_parse -- -max_total_time="$FUZZ_SECONDS" -max_len=4096 2>&1 | tail -n 3)
+  for target in table_parse frame_decoder; do
+    (cd fuzz && RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR="$CARGO_TARGET_DIR/fuzz" \
+      cargo fuzz run "$target" -- -max_total_time="$FUZZ_SECONDS" -max_len=8192 2>&1 | tail -n 2)
+  done
 fi
 
 step "all checks passed"

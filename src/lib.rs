@@ -53,6 +53,7 @@ mod error;
 pub mod geo;
 pub mod localize;
 pub mod metrics;
+pub mod protocol;
 pub mod search;
 pub mod table;
 

@@ -1,3 +1,7 @@
-//! Integration tests of `ceusp-edge` live in `tests/`; this library holds their shared fixtures.
+//! Integration tests of `ceusp-edge` live in `tests/`; this library holds what they share:
+//! deterministic synthetic descriptors ([`synth`]) and the firmware fixture ([`firmware`]).
 //!
-//! Run them with `cargo test -p host-tests` (the README's test command runs everything).
+//! Run everything with `bash host-tests/run-all.sh` (the README's test command).
+
+pub mod firmware;
+pub mod synth;

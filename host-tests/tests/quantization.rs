@@ -17,36 +17,7 @@ use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{Gallery, TableBuilder, TableMeta, TableView};
 use proptest::prelude::*;
 
-/// Box–Muller normal deviates from a SplitMix64 stream.
-struct Rng(u64);
-impl Rng {
-    fn u01(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f32 {
-        let (u, v) = (self.u01().max(1e-300), self.u01());
-        ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
-    }
-    fn vec(&mut self, d: usize) -> Vec<f32> {
-        (0..d).map(|_| self.normal()).collect()
-    }
-}
-
-fn unit(mut v: Vec<f32>) -> Vec<f32> {
-    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-    v.iter_mut().for_each(|x| *x /= n);
-    v
-}
-
-/// `a + sigma·noise` with `noise` a unit-norm Gaussian direction, normalised.
-fn perturb(rng: &mut Rng, a: &[f32], sigma: f32) -> Vec<f32> {
-    let n = unit(rng.vec(a.len()));
-    unit(a.iter().zip(&n).map(|(x, e)| x + sigma * e).collect())
-}
+use host_tests::synth::{perturb, unit, SplitMix as Rng};
 
 /// Share of queries whose int8 top-1 equals the f32-cosine top-1, and the median f32
 /// margin between the best and second-best item (how hard the set is).
@@ -84,7 +55,7 @@ fn agreement<const D: usize>(gallery: &[Vec<f32>], queries: &[Vec<f32>]) -> (f64
 #[test]
 fn top1_agreement_random_gallery_ceusp_dim() {
     let mut rng = Rng(1);
-    let gallery: Vec<_> = (0..800).map(|_| unit(rng.vec(CEUSP_DIM))).collect();
+    let gallery: Vec<_> = (0..800).map(|_| unit(rng.normal_vec(CEUSP_DIM))).collect();
     // σ = 8: a query's cosine to its source ≈ 0.12, to the others 0 ± 0.02, so the
     // runner-up (the max of 799 such) is within a few hundredths.
     let queries: Vec<_> = (0..400)
@@ -102,7 +73,7 @@ fn top1_agreement_clustered_gallery() {
     let mut rng = Rng(2);
     let mut gallery = Vec::new();
     for _ in 0..100 {
-        let centre = unit(rng.vec(CEUSP_DIM));
+        let centre = unit(rng.normal_vec(CEUSP_DIM));
         for _ in 0..8 {
             gallery.push(perturb(&mut rng, &centre, INTRA));
         }
@@ -126,11 +97,11 @@ proptest! {
         let mut rng = Rng(seed);
         let gallery: Vec<_> = if clustered {
             (0..40).flat_map(|_| {
-                let c = unit(rng.vec(256));
+                let c = unit(rng.normal_vec(256));
                 (0..5).map(|_| perturb(&mut rng, &c, 0.45)).collect::<Vec<_>>()
             }).collect()
         } else {
-            (0..200).map(|_| unit(rng.vec(256))).collect()
+            (0..200).map(|_| unit(rng.normal_vec(256))).collect()
         };
         let queries: Vec<_> = (0..200).map(|i| perturb(&mut rng, &gallery[(i * 7) % 200], 0.4)).collect();
         let (a, _) = agreement::<256>(&gallery, &queries);
@@ -146,15 +117,15 @@ proptest! {
         let mut pos = Vec::new();
         for i in 0..n {
             // Few distinct vectors, so exact ties are common.
-            let v: Vec<f32> = (0..8).map(|j| ((i * 3 + j) % 4) as f32 - 1.5 + (rng.u01() < 0.3) as u8 as f32).collect();
+            let v: Vec<f32> = (0..8).map(|j| ((i * 3 + j) % 4) as f32 - 1.5 + (rng.uniform() < 0.3) as u8 as f32).collect();
             let v = if v.iter().all(|&x| x == 0.0) { vec![1.0; 8] } else { v };
-            let p = GeoPoint::from_degrees(30.0 + rng.u01() * 0.005, 120.0 + rng.u01() * 0.005).unwrap();
+            let p = GeoPoint::from_degrees(30.0 + rng.uniform() * 0.005, 120.0 + rng.uniform() * 0.005).unwrap();
             pos.push(p);
             b.push(i as u32, p, &v).unwrap();
         }
         let image = b.build().unwrap();
         let view = TableView::parse(&image).unwrap();
-        let q = QueryCode::<8>::quantize(&rng.vec(8)).unwrap();
+        let q = QueryCode::<8>::quantize(&rng.normal_vec(8)).unwrap();
         let centre = GeoPoint::from_degrees(30.0025, 120.0025).unwrap();
         for window in [None, Some(ceusp_edge::search::GeoWindow { centre, radius_m: radius })] {
             let got: TopK<7> = top_k(&view, &q.as_query(), window.as_ref()).unwrap();

@@ -3,7 +3,7 @@
 //! as overlapping satellite tiles do), so the table, search, localizer and metrics can be
 //! seen working together.
 //!
-//! `cargo run --release --example quickstart`
+//! `cargo run --release -p host-tests --example quickstart`
 
 use ceusp_edge::descriptor::QueryCode;
 use ceusp_edge::geo::{haversine_m, GeoPoint, LocalFrame, LocalPoint};
@@ -11,58 +11,17 @@ use ceusp_edge::localize::Localizer;
 use ceusp_edge::metrics::Evaluator;
 use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{Gallery, TableBuilder, TableMeta, TableView};
+use host_tests::synth::{DescriptorField, SplitMix};
 
 const DIM: usize = 256;
 const SPACING_M: f64 = 25.0;
 const AREA_M: f64 = 2000.0;
 
-/// A deterministic smooth random field ℝ² → ℝᴰ: random Fourier features with ~60 m
-/// correlation length, standing in for what a trained encoder sees at each place.
-struct DescriptorField {
-    freq: Vec<(f64, f64, f64)>,
-}
-
-impl DescriptorField {
-    fn new(rng: &mut SplitMix) -> Self {
-        let freq = (0..DIM)
-            .map(|_| {
-                (
-                    rng.normal() / 60.0,
-                    rng.normal() / 60.0,
-                    rng.uniform() * std::f64::consts::TAU,
-                )
-            })
-            .collect();
-        DescriptorField { freq }
-    }
-    fn at(&self, p: LocalPoint) -> Vec<f32> {
-        self.freq
-            .iter()
-            .map(|&(fx, fy, ph)| (fx * p.east_m + fy * p.north_m + ph).cos() as f32)
-            .collect()
-    }
-}
-
-struct SplitMix(u64);
-impl SplitMix {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        (-2.0 * self.uniform().max(1e-300).ln()).sqrt()
-            * (std::f64::consts::TAU * self.uniform()).cos()
-    }
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = SplitMix(2026);
     let origin = GeoPoint::from_degrees(30.32, 120.36)?;
     let frame = LocalFrame::new(origin);
-    let field = DescriptorField::new(&mut rng);
+    let field = DescriptorField::new(&mut rng, DIM, 60.0);
 
     // 1. Gallery: one tile every 25 m over the square → a flash image.
     let mut builder = TableBuilder::new(TableMeta::new(origin), DIM);
@@ -104,7 +63,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let d: Vec<f32> = field
             .at(truth)
             .iter()
-            .map(|&x| x + 0.6 * rng.normal() as f32)
+            .map(|&x| x + 0.6 * rng.normal())
             .collect();
         let code = QueryCode::<DIM>::quantize(&d)?;
         let top: TopK<16> = top_k(&table, &code.as_query(), None)?;

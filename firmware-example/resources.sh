@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Writes the firmware's resource report (markdown) from its ELF and the QEMU test's
+# measurements (CEUSP_FW_REPORT JSON). host-tests/run-all.sh runs it; the checked-in
+# firmware-example/RESOURCES.md is its output, so a regression shows in review.
+#   bash firmware-example/resources.sh ELF REPORT.json > firmware-example/RESOURCES.md
+set -euo pipefail
+elf="$1"; json="$2"
+size="$(rustc --print sysroot)/lib/rustlib/$(rustc -vV | sed -n 's/^host: //p')/bin/llvm-size"
+sec() { "$size" -A "$elf" | awk -v s="$1" '$1 == s { print $2 }'; }
+text=$(sec .text); rodata=$(sec .rodata); vt=$(sec .vector_table); data=$(sec .data); bss=$(sec .bss)
+table=$(python3 -c "import json,sys; d=json.load(open('$json')); print(d['tiles'] * (16 + d['dim']) + 100)")
+field() { python3 -c "import json; print(json.load(open('$json'))['$1'])"; }
+cat <<MD
+# firmware-example: resources
+
+Measured by \`bash host-tests/run-all.sh\` (firmware built with \`--release\`, LTO, for
+\`thumbv7em-none-eabihf\`; the QEMU test's session of $(field full_table_queries) full-table queries).
+Instruction counts come from QEMU's \`-icount shift=0\` clock read through SysTick
+(resolution 40 instructions); they count instructions, not cycles.
+
+| what | bytes |
+|---|---|
+| flash: code (.text + vector table) | $((text + vt)) |
+| flash: read-only data (.rodata), of which the table image | $rodata ($table) |
+| flash: total | $((text + vt + rodata + data)) |
+| RAM: .data + .bss | $((data + bss)) |
+| RAM: stack high-water mark (stack painting) | $(field stack_high_water_bytes) |
+
+| per query ($(field tiles) tiles × $(field dim)-d int8, top-10 + localization) | instructions |
+|---|---|
+| mean | $(field instructions_per_query_mean) |
+| min / max | $(field instructions_per_query_min) / $(field instructions_per_query_max) |
+| per tile (mean) | $(( $(field instructions_per_query_mean) / $(field tiles) )) |
+| boot: full table check (CRC-32 + every field) | $(field boot_check_instructions) |
+MD

@@ -1,0 +1,367 @@
+//! Firmware vs host, bit for bit: the Cortex-M4F firmware under QEMU answers the recorded
+//! session (host_tests::firmware) over its UART, and every fix must equal the host's
+//! own search + localization of the same query on the same table — position, tile,
+//! score and confidence bits. Malformed frames must be counted and dropped, and the
+//! firmware built with a corrupt table must refuse to localize.
+//!
+//! Needs the firmware ELFs (built by host-tests/run-all.sh): `CEUSP_FIRMWARE_ELF`
+//! (good table), `CEUSP_FIRMWARE_ELF_CORRUPT`, and `CEUSP_TABLE` (the table file).
+//! Without them the test says so and passes only outside CI.
+
+use std::io::{Read, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ceusp_edge::descriptor::Query;
+use ceusp_edge::localize::Localizer;
+use ceusp_edge::protocol::{self, FixReport, FixStatus, FrameDecoder, Message, WireFix};
+use ceusp_edge::search::{top_k, SearchError, TopK};
+use ceusp_edge::table::TableView;
+use host_tests::firmware::{session, SessionFrame};
+
+fn env_path(name: &str) -> Option<PathBuf> {
+    std::env::var_os(name)
+        .map(PathBuf::from)
+        .filter(|p| p.exists())
+}
+
+fn inputs() -> Option<(PathBuf, PathBuf, PathBuf)> {
+    let got = (
+        env_path("CEUSP_FIRMWARE_ELF"),
+        env_path("CEUSP_FIRMWARE_ELF_CORRUPT"),
+        env_path("CEUSP_TABLE"),
+    );
+    match got {
+        (Some(a), Some(b), Some(c)) => Some((a, b, c)),
+        _ => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "CI must provide the firmware ELFs (host-tests/run-all.sh builds them)"
+            );
+            eprintln!("firmware ELFs not built: run host-tests/run-all.sh; skipping");
+            None
+        }
+    }
+}
+
+/// QEMU with UART0 on a Unix socket (it waits for us to connect before booting).
+struct Qemu {
+    child: Child,
+    uart: UnixStream,
+    rx: FrameDecoder<64>,
+}
+
+impl Qemu {
+    fn boot(elf: &Path, log: &Path) -> Qemu {
+        let sock = std::env::temp_dir().join(format!(
+            "ceusp-uart-{}-{}.sock",
+            std::process::id(),
+            log.file_name().unwrap().to_string_lossy()
+        ));
+        let _ = std::fs::remove_file(&sock);
+        let child = Command::new("timeout")
+            .arg("120")
+            .arg("qemu-system-arm")
+            .args([
+                "-machine",
+                "mps2-an386",
+                "-cpu",
+                "cortex-m4",
+                "-nographic",
+                "-monitor",
+                "none",
+                "-icount",
+                "shift=0",
+            ])
+            .arg("-chardev")
+            .arg(format!(
+                "socket,id=uart0,path={},server=on,wait=on",
+                sock.display()
+            ))
+            .args([
+                "-serial",
+                "chardev:uart0",
+                "-semihosting-config",
+                "enable=on,target=native",
+                "-kernel",
+            ])
+            .arg(elf)
+            .stdout(Stdio::from(std::fs::File::create(log).unwrap()))
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("qemu-system-arm (apt-get install qemu-system-arm)");
+        let start = Instant::now();
+        let uart = loop {
+            match UnixStream::connect(&sock) {
+                Ok(s) => break s,
+                Err(_) if start.elapsed() < Duration::from_secs(20) => {
+                    std::thread::sleep(Duration::from_millis(50))
+                }
+                Err(e) => panic!("QEMU UART socket: {e}"),
+            }
+        };
+        uart.set_read_timeout(Some(Duration::from_secs(60)))
+            .unwrap();
+        Qemu {
+            child,
+            uart,
+            rx: FrameDecoder::new(),
+        }
+    }
+
+    fn send(&mut self, frame: &[u8]) {
+        self.uart.write_all(frame).unwrap();
+    }
+
+    /// Reads until one frame arrives; returns (seq, report) for a Fix, or stats.
+    fn receive(&mut self) -> Message<'static> {
+        let mut byte = [0u8; 1];
+        loop {
+            self.uart
+                .read_exact(&mut byte)
+                .expect("firmware answers within 60 s");
+            if let Some(r) = self.rx.push(byte[0]) {
+                return match r.expect("firmware frames are well-formed") {
+                    Message::Fix { seq, report } => Message::Fix { seq, report },
+                    Message::Stats { seq, stats } => Message::Stats { seq, stats },
+                    m => panic!("unexpected message from firmware: {m:?}"),
+                };
+            }
+        }
+    }
+
+    /// Sends Reset and waits for the semihosting exit.
+    fn reset(mut self) -> i32 {
+        let mut buf = [0u8; 16];
+        let n = protocol::encode_reset(0xFFFF, &mut buf).unwrap();
+        self.send(&buf[..n]);
+        let status = self.child.wait().unwrap();
+        status.code().unwrap_or(-1)
+    }
+}
+
+/// The host's answer, computed independently of the firmware code path.
+fn host_answer(
+    table: &TableView<'_>,
+    codes: &[i8],
+    scale: f32,
+    window: Option<&ceusp_edge::search::GeoWindow>,
+) -> FixReport {
+    let q = Query::new(codes, scale).unwrap();
+    match top_k::<_, 10>(table, &q, window) {
+        Err(SearchError::DimensionMismatch { .. }) => FixReport {
+            status: FixStatus::DimensionMismatch,
+            fix: None,
+        },
+        Err(e) => panic!("{e}"),
+        Ok(top) if top.is_empty() => FixReport {
+            status: FixStatus::NoMatches,
+            fix: None,
+        },
+        Ok(top) => {
+            let top: TopK<10> = top;
+            let fix = Localizer::default().fix(&top).unwrap();
+            FixReport {
+                status: FixStatus::Ok,
+                fix: Some(WireFix::from(&fix)),
+            }
+        }
+    }
+}
+
+fn same_bits(a: &FixReport, b: &FixReport) -> bool {
+    a.status == b.status
+        && match (a.fix, b.fix) {
+            (None, None) => true,
+            (Some(x), Some(y)) => {
+                x.position == y.position
+                    && x.best_tile == y.best_tile
+                    && x.score.to_bits() == y.score.to_bits()
+                    && x.confidence.to_bits() == y.confidence.to_bits()
+                    && x.support == y.support
+            }
+            _ => false,
+        }
+}
+
+/// Decodes the defmt log with defmt-print when it is installed.
+fn decode_log(elf: &Path, log: &Path) -> String {
+    let raw = std::fs::read(log).unwrap_or_default();
+    let Ok(mut child) = Command::new("defmt-print")
+        .arg("-e")
+        .arg(elf)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+    else {
+        return format!(
+            "({} bytes of defmt log; install defmt-print to read it)",
+            raw.len()
+        );
+    };
+    child.stdin.take().unwrap().write_all(&raw).unwrap();
+    let out = child.wait_with_output().unwrap();
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn firmware_fixes_equal_host_fixes_bit_for_bit() {
+    let Some((elf, _, table_path)) = inputs() else {
+        return;
+    };
+    let image = std::fs::read(&table_path).unwrap();
+    let table = TableView::parse(&image).unwrap();
+    let log = std::env::temp_dir().join("ceusp-fw-good.defmt");
+    let mut qemu = Qemu::boot(&elf, &log);
+    let (mut answered, mut malformed, mut statuses) = (0, 0u32, std::collections::BTreeMap::new());
+    let mut full_table_seqs = Vec::new();
+    for f in session() {
+        match f {
+            SessionFrame::Malformed { frame, what } => {
+                qemu.send(&frame);
+                malformed += 1;
+                eprintln!("sent a malformed frame: {what}");
+            }
+            SessionFrame::Query {
+                seq,
+                codes,
+                scale,
+                window,
+                frame,
+            } => {
+                qemu.send(&frame);
+                let Message::Fix {
+                    seq: got_seq,
+                    report,
+                } = qemu.receive()
+                else {
+                    panic!("expected a fix")
+                };
+                assert_eq!(got_seq, seq);
+                let want = host_answer(&table, &codes, scale, window.as_ref());
+                assert!(
+                    same_bits(&report, &want),
+                    "query {seq}: firmware {report:?} != host {want:?}"
+                );
+                *statuses.entry(format!("{:?}", report.status)).or_insert(0) += 1;
+                if window.is_none() && report.status == FixStatus::Ok {
+                    full_table_seqs.push(seq);
+                }
+                answered += 1;
+            }
+        }
+    }
+    let mut buf = [0u8; 16];
+    let n = protocol::encode_stats_request(7, &mut buf).unwrap();
+    qemu.send(&buf[..n]);
+    let Message::Stats { stats, .. } = qemu.receive() else {
+        panic!("expected stats")
+    };
+    assert_eq!(stats.frames_ok, answered as u32 + 1, "{stats:?}");
+    assert_eq!(stats.dropped(), malformed, "{stats:?}");
+    assert!(
+        stats.crc_errors >= 1 && stats.overflows >= 1 && stats.framing_errors >= 1,
+        "{stats:?}"
+    );
+    assert_eq!(qemu.reset(), 0, "firmware exits cleanly on Reset");
+    // Both outcome kinds of interest occurred, so the comparison covered them.
+    assert!(
+        statuses.get("Ok").copied().unwrap_or(0) >= 40,
+        "{statuses:?}"
+    );
+    assert_eq!(statuses.get("NoMatches"), Some(&1), "{statuses:?}");
+    assert_eq!(statuses.get("DimensionMismatch"), Some(&1), "{statuses:?}");
+
+    let text = decode_log(&elf, &log);
+    report_costs(
+        &text,
+        &full_table_seqs,
+        table_len(&table),
+        answered,
+        malformed,
+    );
+}
+
+/// Prints (and with `CEUSP_FW_REPORT` set, writes as JSON) the firmware's measured costs,
+/// read from its defmt log: instructions per full-table query, the boot-time table check,
+/// and the stack high-water mark.
+fn report_costs(log: &str, full_table_seqs: &[u16], tiles: usize, answered: usize, malformed: u32) {
+    let number_before = |line: &str, unit: &str| -> Option<u64> {
+        let head = &line[..line.find(unit)?];
+        head.rsplit(' ').find(|w| !w.is_empty())?.parse().ok()
+    };
+    let mut costs = Vec::new();
+    let (mut boot, mut stack) = (None, None);
+    for line in log.lines() {
+        if line.contains("table ok") {
+            boot = number_before(line, " instructions");
+        } else if line.contains("stack high-water") {
+            stack = number_before(line, " bytes");
+        } else if let Some(rest) = line.split("query ").nth(1) {
+            let seq: Option<u16> = rest.split(':').next().and_then(|s| s.parse().ok());
+            if seq.is_some_and(|s| full_table_seqs.contains(&s)) && line.contains("score") {
+                costs.extend(number_before(line, " instructions"));
+            }
+        }
+    }
+    if costs.is_empty() {
+        println!("(no decoded defmt log: install defmt-print for the cost figures)");
+        return;
+    }
+    let mean = costs.iter().sum::<u64>() / costs.len() as u64;
+    println!(
+        "firmware: {answered} queries answered bit-identically to the host, {malformed} malformed frames dropped; \
+         full-table query over {tiles} tiles × 2560-d: mean {mean} instructions over {} queries (QEMU icount, ±40); \
+         boot table check {} instructions; stack high-water {} bytes",
+        costs.len(),
+        boot.unwrap_or(0),
+        stack.unwrap_or(0)
+    );
+    if let Some(path) = std::env::var_os("CEUSP_FW_REPORT") {
+        let json = format!(
+            "{{\"tiles\": {tiles}, \"dim\": 2560, \"full_table_queries\": {}, \"instructions_per_query_mean\": {mean}, \
+             \"instructions_per_query_min\": {}, \"instructions_per_query_max\": {}, \"boot_check_instructions\": {}, \
+             \"stack_high_water_bytes\": {}}}\n",
+            costs.len(),
+            costs.iter().min().unwrap(),
+            costs.iter().max().unwrap(),
+            boot.unwrap_or(0),
+            stack.unwrap_or(0)
+        );
+        std::fs::write(path, json).unwrap();
+    }
+}
+
+fn table_len(t: &TableView<'_>) -> usize {
+    use ceusp_edge::table::Gallery;
+    t.len()
+}
+
+#[test]
+fn firmware_with_corrupt_table_refuses_to_localize() {
+    let Some((_, elf, _)) = inputs() else { return };
+    let log = std::env::temp_dir().join("ceusp-fw-corrupt.defmt");
+    let mut qemu = Qemu::boot(&elf, &log);
+    for f in session().into_iter().take(6) {
+        if let SessionFrame::Query { seq, frame, .. } = f {
+            qemu.send(&frame);
+            let Message::Fix { seq: got, report } = qemu.receive() else {
+                panic!("expected a fix")
+            };
+            assert_eq!(
+                (got, report.status, report.fix),
+                (seq, FixStatus::NoTable, None)
+            );
+        }
+    }
+    assert_eq!(qemu.reset(), 0);
+    let text = decode_log(&elf, &log);
+    if !text.starts_with('(') {
+        assert!(
+            text.contains("table rejected") && text.contains("CrcMismatch"),
+            "{text}"
+        );
+    }
+}
