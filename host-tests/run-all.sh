@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The project's test command: installs what the checks need on a fresh machine
-# (rustup targets; later also apt packages and the Python venv), then runs every check
+# (rustup targets, qemu-system-arm, defmt-print, the pinned Python venv), then runs every check
 # CI runs. Idempotent; a second run only rebuilds what changed.
 #
 #   bash host-tests/run-all.sh            # everything
@@ -53,6 +53,10 @@ export CEUSP_TABLE="$FW_OUT/table.bin" CEUSP_FW_REPORT="$FW_OUT/report.json"
 
 step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (release: the property tests quantize 2560-d galleries)"
 cargo test --workspace --release --all-features
+
+step "models: the pinned Python toolchain (venv under ~/.cache) and its pytest suite"
+bash models/setup.sh
+"${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python" -m pytest models/tests -q -p no:cacheprovider
 
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
 bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"

@@ -1,0 +1,170 @@
+"""int8 post-training static quantization of an exported encoder, in a form tract runs fast.
+
+    python -m ceusp.quantize --onnx ceusp_edge_f32.onnx --data DATA --out ceusp_edge_int8.onnx
+
+The recipe measured for tract-onnx (models issue): opset-16 legacy export ->
+``quant_pre_process`` -> ``quantize_static`` in **QOperator** format
+(QLinearConv / QLinearMatMul, standard ONNX ops), QInt8 activations and
+weights, symmetric activations and weights, ``per_channel=False`` (tract
+fuses only a uniform requantization scale), and only the pointwise 1x1 convs
+and MatMuls quantized. Depthwise 7x7 convs, the stem, the RCA spatial conv
+and the heads' Gemms stay float: QDQ around LayerNorm breaks tract's
+declutter, and a quantized Gemm becomes com.microsoft.QGemm, which tract lacks.
+
+Calibration uses training images (drone and satellite, evenly spread over
+locations) preprocessed exactly per the input contract. The report compares
+f32 and int8 descriptors on held-out test images by *centred* cosine:
+``cos(f - mu, q - mu)`` with ``mu`` the mean f32 descriptor, because raw
+cosines of these non-negative-mean descriptors are inflated by the shared
+mean direction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from .data import ImageCache, load_dataset, to_float_nchw
+from .evaluate import encode_array, onnx_encoder
+
+STANDARD_DOMAINS = {"", "ai.onnx"}
+
+
+def pointwise_nodes(model: onnx.ModelProto) -> list[str]:
+    """Names of the nodes the recipe quantizes: 1x1 non-grouped Convs and MatMuls with constant weights."""
+    inits = {i.name: i for i in model.graph.initializer}
+    names = []
+    for node in model.graph.node:
+        if node.op_type == "MatMul" and len(node.input) > 1 and node.input[1] in inits:
+            names.append(node.name)
+        elif node.op_type == "Conv" and node.input[1] in inits:
+            weight = inits[node.input[1]]
+            group = next((a.i for a in node.attribute if a.name == "group"), 1)
+            if list(weight.dims[2:]) == [1, 1] and group == 1:
+                names.append(node.name)
+    return names
+
+
+class ImageReader:
+    """onnxruntime CalibrationDataReader over uint8 images, one image per call."""
+
+    def __init__(self, images: np.ndarray, input_name: str) -> None:
+        self.images = images
+        self.input_name = input_name
+        self.position = 0
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        if self.position >= len(self.images):
+            return None
+        batch = to_float_nchw(self.images[self.position : self.position + 1]).numpy()
+        self.position += 1
+        return {self.input_name: batch}
+
+    def rewind(self) -> None:
+        self.position = 0
+
+
+def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray) -> Path:
+    """Quantize ``f32_path`` with uint8 (N, S, S, 3) calibration images; return ``out``."""
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        prepared = Path(tmp) / "prepared.onnx"
+        quant_pre_process(str(f32_path), str(prepared), skip_symbolic_shape=False)
+        model = onnx.load(str(prepared))
+        nodes = pointwise_nodes(model)
+        quantize_static(
+            str(prepared),
+            str(out),
+            ImageReader(calibration, model.graph.input[0].name),
+            quant_format=QuantFormat.QOperator,
+            activation_type=QuantType.QInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=False,
+            op_types_to_quantize=["Conv", "MatMul"],
+            nodes_to_quantize=nodes,
+            extra_options={"ActivationSymmetric": True, "WeightSymmetric": True},
+        )
+    foreign = sorted({n.domain + "." + n.op_type for n in onnx.load(str(out)).graph.node if n.domain not in STANDARD_DOMAINS})
+    if foreign:
+        raise RuntimeError(f"{out} has non-standard ops tract cannot load: {foreign}")
+    return out
+
+
+def quantized_node_count(path: str | Path) -> dict[str, int]:
+    """How many of each quantized op the file holds (for the card and sanity checks)."""
+    counts: dict[str, int] = {}
+    for node in onnx.load(str(path)).graph.node:
+        if node.op_type.startswith("QLinear"):
+            counts[node.op_type] = counts.get(node.op_type, 0) + 1
+    return counts
+
+
+def centred_cosine(reference: np.ndarray, other: np.ndarray) -> dict[str, float]:
+    """Mean and minimum of cos(ref_i - mu, other_i - mu), mu = mean reference descriptor."""
+    mu = reference.mean(axis=0, keepdims=True)
+    a, b = reference - mu, other - mu
+    cos = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) + 1e-12)
+    return {"mean": float(cos.mean()), "min": float(cos.min())}
+
+
+def calibration_images(data: Path, size: int, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` training images (alternating drone/satellite) spread over the locations."""
+    dataset = load_dataset(data)
+    rng = np.random.default_rng(seed)
+    picks = []
+    for i, loc in enumerate(rng.permutation(len(dataset.train))[:count]):
+        views = dataset.train[loc].drone if i % 2 == 0 else dataset.train[loc].satellite
+        picks.append(views[rng.integers(len(views))])
+    while len(picks) < count:  # fewer locations than images wanted: reuse locations
+        loc = dataset.train[rng.integers(len(dataset.train))]
+        picks.append(loc.drone[rng.integers(len(loc.drone))])
+    return ImageCache(picks, size, progress=False).array
+
+
+def compare(f32_path: Path, int8_path: Path, images: np.ndarray) -> dict:
+    """Centred cosine between f32 and int8 descriptors (onnxruntime) for ``images``."""
+    f32, _ = onnx_encoder(f32_path)
+    int8, _ = onnx_encoder(int8_path)
+    return centred_cosine(encode_array(f32, images, 16), encode_array(int8, images, 16))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--onnx", required=True, type=Path, help="f32 model from ceusp.export")
+    parser.add_argument("--data", required=True, type=Path, help="dataset whose training images calibrate")
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--calibration", type=int, default=256, help="number of calibration images")
+    parser.add_argument("--compare", type=int, default=256, help="test images for the f32/int8 comparison")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--report", type=Path, help="write the comparison JSON here")
+    args = parser.parse_args(argv)
+    size = int(onnx.load(str(args.onnx)).graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
+    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed))
+    dataset = load_dataset(args.data)
+    rng = np.random.default_rng(args.seed + 1)
+    pool = [p for p, _ in dataset.query] + [p for p, _ in dataset.gallery]  # held out from calibration
+    held_out = [pool[i] for i in rng.permutation(len(pool))[: args.compare]]
+    report = {
+        "quantized_ops": quantized_node_count(args.out),
+        "calibration_images": args.calibration,
+        "centred_cosine": compare(args.onnx, args.out, ImageCache(held_out, size, progress=False).array),
+        "bytes": {"f32": args.onnx.stat().st_size, "int8": args.out.stat().st_size},
+    }
+    text = json.dumps(report, indent=2)
+    if args.report:
+        args.report.write_text(text + "\n")
+    print(text)
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,284 @@
+"""Train CEUSP on a DenseUAV- or University-1652-layout dataset.
+
+    python -m ceusp.train --data DATA --out runs/edge --preset cpu
+    python -m ceusp.train --data DATA --out runs/edge --preset cpu --resume   # continue
+    python -m ceusp.train --data DATA --out runs/paper --preset paper        # the paper's setup
+
+Writes to ``--out``: ``last.pt`` (full state, for ``--resume``) each epoch,
+``model.pt`` (weights + config) at the end, ``metrics.jsonl`` (one line per
+epoch: losses, lr, throughput, DSS quotas and, every ``--eval-every`` epochs
+and at the end, the test-split metrics) and ``config.json``.
+
+An epoch is one pass over the training locations: ceil(N / batch) DSS
+batches, each with one random drone and one random satellite image per
+location (DenseUAV/MCCG's convention), so 2 x N images per epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .data import CrossViewDataset, ImageCache, augment, load_dataset, to_float_nchw
+from .evaluate import encode_array, evaluate_dataset, torch_encoder
+from .losses import ceusp_loss
+from .model import CEUSP
+from .sampling import DSSConfig, DynamicSampler, quotas
+
+PAPER_EPOCHS = 120
+# Epoch-valued settings are given for the paper's 120-epoch schedule and scale
+# with --epochs unless set explicitly: 70/110 LR drops, DSS switch at 20, FSS every 6.
+PAPER_MILESTONES = (70, 110)
+PAPER_DSS_START = 20
+PAPER_FSS_EVERY = 6
+
+PRESETS: dict[str, dict] = {
+    # The paper: ConvNeXt-T (ImageNet-pretrained there), 256^2, 120 epochs, fp32.
+    "paper": {
+        "backbone": "convnext_tiny",
+        "img_size": 256,
+        "epochs": 120,
+        "lr_backbone": 0.003,
+        "lr_rest": 0.01,
+        "bf16": False,
+        "channels_last": False,
+        "warmup_epochs": 0,
+        "eval_every": 10,
+    },
+    # This 2-core machine: ConvNeXt-atto at 160^2, the paper's learning rates
+    # (a backbone lr of 0.01 made the CE + KL terms oscillate in short runs), a
+    # one-epoch linear warm-up to steady the from-scratch start, and bf16
+    # autocast: 1.25-1.6x faster than fp32 in step-by-step alternation on the
+    # sim data, and no worse in accuracy on a 6-epoch fp32/bf16 pair (README).
+    "cpu": {
+        "backbone": "convnext_atto",
+        "img_size": 160,
+        "epochs": 60,
+        "lr_backbone": 0.003,
+        "lr_rest": 0.01,
+        "bf16": True,
+        "channels_last": False,
+        "warmup_epochs": 1,
+        "eval_every": 10,
+    },
+}
+
+
+def scaled(paper_value: int, epochs: int) -> int:
+    """An epoch count of the paper's 120-epoch schedule, scaled to ``epochs`` (at least 1)."""
+    return max(1, round(paper_value * epochs / PAPER_EPOCHS))
+
+
+def parse_ratios(text: str) -> tuple[float, float, float]:
+    values = tuple(float(v) for v in text.split(","))
+    if len(values) != 3 or abs(sum(values) - 1.0) > 1e-6 or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"want three shares GDS,FSS,RS summing to 1, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, type=Path, help="dataset root (DenseUAV or University-1652 layout)")
+    p.add_argument("--out", required=True, type=Path, help="run directory")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    p.add_argument("--backbone", help="timm ConvNeXt name (convnext_tiny, convnext_atto/femto/pico, ...)")
+    p.add_argument("--img-size", type=int)
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int, default=32, help="locations per batch (2x images)")
+    p.add_argument("--lr-backbone", type=float)
+    p.add_argument("--lr-rest", type=float)
+    p.add_argument("--momentum", type=float, default=0.9)
+    p.add_argument("--weight-decay", type=float, default=5e-4)
+    p.add_argument("--milestones", type=lambda s: tuple(int(v) for v in s.split(",")), help="default: 70,110 scaled")
+    p.add_argument("--gamma", type=float, default=0.1)
+    p.add_argument("--warmup-epochs", type=float)
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, help="bf16 autocast for training")
+    p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, help="NHWC memory format for training")
+    p.add_argument("--pad", type=int, help="pad-and-crop pixels (default 10 at 256 px, scaled)")
+    p.add_argument("--margin", type=float, default=0.3, help="triplet margin")
+    p.add_argument("--dss-early", type=parse_ratios, default=(0.5, 0.25, 0.25), help="GDS,FSS,RS before start")
+    p.add_argument("--dss-late", type=parse_ratios, default=(0.25, 0.5, 0.25), help="GDS,FSS,RS from start on")
+    p.add_argument("--dss-start", type=int, help="epoch of the DSS switch (default 20 scaled)")
+    p.add_argument("--fss-every", type=int, help="FSS refresh period in epochs (default 6 scaled)")
+    p.add_argument("--checkpoint", type=Path, help="local timm ConvNeXt weights to start the backbone from")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
+    p.add_argument("--eval-every", type=int, help="test-split evaluation period in epochs (0: only at the end)")
+    p.add_argument("--final-eval", action=argparse.BooleanOptionalAction, default=True,
+                   help="evaluate after the last epoch (--no-final-eval for benchmarks)")
+    p.add_argument("--max-steps", type=int, help="stop each epoch after this many steps (smoke tests, benchmarks)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch threads (the build machine has 2 cores)")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def resolve(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill unset options from the preset, then scale the epoch-valued ones."""
+    for key, value in PRESETS[args.preset].items():
+        if getattr(args, key, None) is None:
+            setattr(args, key, value)
+    if args.milestones is None:
+        args.milestones = tuple(scaled(m, args.epochs) for m in PAPER_MILESTONES)
+    if args.dss_start is None:
+        args.dss_start = scaled(PAPER_DSS_START, args.epochs)
+    if args.fss_every is None:
+        args.fss_every = scaled(PAPER_FSS_EVERY, args.epochs)
+    if args.pad is None:
+        args.pad = round(10 * args.img_size / 256)
+    return args
+
+
+def lr_factor(step: int, steps_per_epoch: int, warmup_epochs: float, milestones: tuple[int, ...], gamma: float) -> float:
+    """Linear warm-up over the first steps, then x gamma at each milestone epoch."""
+    warmup_steps = warmup_epochs * steps_per_epoch
+    warm = min(1.0, (step + 1) / warmup_steps) if warmup_steps > 0 else 1.0
+    epoch = step // steps_per_epoch
+    return warm * gamma ** sum(epoch >= m for m in milestones)
+
+
+def train_step(
+    model: CEUSP, optimizer: torch.optim.Optimizer, images: torch.Tensor, labels: torch.Tensor, bf16: bool, margin: float = 0.3
+) -> dict[str, float]:
+    """One SGD step on [drone..., satellite...] images; returns the loss parts."""
+    model.train()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        out = model.forward_train(images)
+    losses = ceusp_loss(out, labels, margin)
+    optimizer.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    optimizer.step()
+    return {k: float(v.detach()) for k, v in losses.items()}
+
+
+def location_features(
+    model: CEUSP, dataset: CrossViewDataset, cache: ImageCache, bf16: bool, progress: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-location drone and satellite descriptors for FSS (middle drone image, first satellite image).
+
+    Runs in the training precision: the result only orders neighbours.
+    """
+    encoder = torch_encoder(model, bf16=bf16)
+    drone = cache.get([loc.drone[len(loc.drone) // 2] for loc in dataset.train])
+    satellite = cache.get([loc.satellite[0] for loc in dataset.train])
+    return (
+        encode_array(encoder, drone, desc="fss drone", progress=progress),
+        encode_array(encoder, satellite, desc="fss sat", progress=progress),
+    )
+
+
+def batch_images(
+    dataset: CrossViewDataset, cache: ImageCache, classes: list[int], rng: np.random.Generator
+) -> torch.Tensor:
+    """Uint8 cache -> float [drone_0..drone_B-1, sat_0..sat_B-1], one random image per view."""
+    locs = [dataset.train[c] for c in classes]
+    drone = cache.get([loc.drone[rng.integers(len(loc.drone))] for loc in locs])
+    satellite = cache.get([loc.satellite[rng.integers(len(loc.satellite))] for loc in locs])
+    return to_float_nchw(np.concatenate([drone, satellite]))
+
+
+def main(argv: list[str] | None = None) -> Path:
+    args = resolve(build_parser().parse_args(argv))
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+
+    dataset = load_dataset(args.data)
+    paths = sorted({p for loc in dataset.train for p in loc.drone + loc.satellite})
+    cache = ImageCache(paths, args.img_size, args.out / "cache" / f"train_{args.img_size}.npy", not args.no_progress)
+    model = CEUSP(len(dataset.train), args.backbone, args.img_size, args.checkpoint)
+    memory_format = torch.channels_last if args.channels_last else torch.contiguous_format
+    model = model.to(memory_format=memory_format)
+    optimizer = torch.optim.SGD(
+        model.parameter_groups(args.lr_backbone, args.lr_rest), momentum=args.momentum, weight_decay=args.weight_decay
+    )
+    dss = DSSConfig(args.batch_size, args.dss_early, args.dss_late, args.dss_start, args.fss_every)
+    sampler = DynamicSampler(len(dataset.train), dataset.train_lonlat(), dss, args.seed)
+    steps_per_epoch = math.ceil(len(dataset.train) / args.batch_size)
+    if args.max_steps:
+        steps_per_epoch = min(steps_per_epoch, args.max_steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: lr_factor(s, steps_per_epoch, args.warmup_epochs, args.milestones, args.gamma)
+    )
+    start_epoch = 0
+    last = args.out / "last.pt"
+    if args.resume and last.is_file():
+        state = torch.load(last, map_location="cpu", weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        sampler.fss = state["fss"]
+        start_epoch = state["epoch"]
+        log(f"resumed from {last} at epoch {start_epoch}")
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    config.update(
+        model=model.config(),
+        dataset_layout=dataset.layout,
+        train_locations=len(dataset.train),
+        train_images=len(paths),
+        steps_per_epoch=steps_per_epoch,
+        command=" ".join([sys.executable, "-m", "ceusp.train", *(argv if argv is not None else sys.argv[1:])]),
+    )
+    (args.out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    log(f"{len(dataset.train)} locations, {len(paths)} images, {steps_per_epoch} steps/epoch, milestones {args.milestones}, "
+        f"DSS switch {args.dss_start}, FSS every {args.fss_every}")
+
+    for epoch in range(start_epoch, args.epochs):
+        epoch_start = time.perf_counter()
+        if sampler.needs_features(epoch):
+            sampler.set_features(*location_features(model, dataset, cache, args.bf16, not args.no_progress))
+        batches = sampler.epoch_batches(epoch)[:steps_per_epoch]
+        rng = np.random.default_rng((args.seed, epoch))
+        generator = torch.Generator().manual_seed(args.seed * 100_003 + epoch)
+        sums: dict[str, float] = {}
+        train_time, images_seen = 0.0, 0
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", unit="step", disable=args.no_progress)
+        for batch in bar:
+            images = augment(batch_images(dataset, cache, batch.classes, rng), args.pad, generator)
+            images = images.contiguous(memory_format=memory_format)
+            labels = torch.tensor(batch.classes)
+            t = time.perf_counter()
+            parts = train_step(model, optimizer, images, labels, args.bf16, args.margin)
+            train_time += time.perf_counter() - t
+            images_seen += len(images)
+            scheduler.step()
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.set_postfix(loss=f"{parts['loss']:.3f}", ips=f"{images_seen / train_time:.0f}")
+        record = {
+            "epoch": epoch + 1,
+            **{k: v / len(batches) for k, v in sums.items()},
+            "lr": [g["lr"] for g in optimizer.param_groups],
+            "train_img_per_s": round(images_seen / train_time, 1),
+            "dss_quotas": quotas(sampler.ratios(epoch), args.batch_size),
+        }
+        final = epoch + 1 == args.epochs and args.final_eval
+        if final or (args.eval_every and (epoch + 1) % args.eval_every == 0):
+            record["eval"] = evaluate_dataset(
+                torch_encoder(model), dataset, args.img_size, args.out / "cache", progress=not args.no_progress
+            )
+        record["seconds"] = round(time.perf_counter() - epoch_start, 1)
+        torch.save(
+            {"model": model.state_dict(), "model_config": model.config(), "optimizer": optimizer.state_dict(),
+             "scheduler": scheduler.state_dict(), "fss": sampler.fss, "epoch": epoch + 1},
+            last.with_suffix(".tmp"),
+        )
+        os.replace(last.with_suffix(".tmp"), last)
+        with open(args.out / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        log(json.dumps(record))
+    torch.save({"model": model.state_dict(), "model_config": model.config()}, args.out / "model.pt")
+    return args.out / "model.pt"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""ONNX export matches PyTorch; the int8 model loads and runs; cards and evaluation work on it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from ceusp import card, evaluate
+from ceusp.data import ImageCache, load_dataset, to_float_nchw
+from ceusp.export import export_onnx
+from ceusp.quantize import STANDARD_DOMAINS, calibration_images, compare, quantize, quantized_node_count
+from ceusp.train import main as train_main
+
+
+@pytest.fixture(scope="module")
+def run(tiny_dataset, tmp_path_factory) -> Path:
+    """A briefly trained tiny model (BN statistics no longer at their defaults)."""
+    out = tmp_path_factory.mktemp("run")
+    train_main(["--data", str(tiny_dataset), "--out", str(out), "--img-size", "64", "--batch-size", "4",
+                "--epochs", "1", "--eval-every", "0", "--no-final-eval", "--no-progress"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def f32(run) -> Path:
+    return export_onnx(evaluate.load_checkpoint_model(run / "model.pt"), run / "ceusp_f32.onnx")
+
+
+@pytest.fixture(scope="module")
+def images(tiny_dataset) -> np.ndarray:
+    dataset = load_dataset(tiny_dataset)
+    return ImageCache([p for p, _ in dataset.query[:5]], 64, progress=False).array
+
+
+def test_onnx_matches_pytorch(run, f32, images) -> None:
+    model = evaluate.load_checkpoint_model(run / "model.pt")
+    with torch.no_grad():
+        want = model(to_float_nchw(images)).numpy()
+    encoder, size = evaluate.onnx_encoder(f32)
+    got = encoder(to_float_nchw(images).numpy())  # batch of 5: the batch axis is dynamic
+    assert size == 64 and got.shape == (5, 2560)
+    assert np.abs(got - want).max() < 1e-4
+    proto = onnx.load(str(f32))
+    assert proto.opset_import[0].version == 16
+    assert not any(i.data_location == onnx.TensorProto.EXTERNAL for i in proto.graph.initializer)
+
+
+def test_int8_loads_and_runs(tiny_dataset, run, f32, images) -> None:
+    int8 = quantize(f32, run / "ceusp_int8.onnx", calibration_images(tiny_dataset, 64, 16))
+    ops = quantized_node_count(int8)
+    assert ops.get("QLinearConv", 0) >= 20  # every pointwise conv of ConvNeXt-atto + RCA
+    assert {n.domain for n in onnx.load(str(int8)).graph.node} <= STANDARD_DOMAINS
+    encoder, _ = evaluate.onnx_encoder(int8)
+    out = encoder(to_float_nchw(images).numpy())
+    assert out.shape == (5, 2560) and np.isfinite(out).all()
+    cos = compare(f32, int8, images)
+    assert cos["mean"] > 0.95, cos
+    assert int8.stat().st_size < 0.6 * f32.stat().st_size
+
+
+def test_evaluate_cli_and_card(tiny_dataset, run, f32, tmp_path) -> None:
+    metrics = evaluate.main(["--data", str(tiny_dataset), "--onnx", str(f32), "--out", str(tmp_path / "m.json")])
+    assert metrics["queries"] == 12 and metrics["gallery"] == 72
+    assert 0 <= metrics["recall"]["1"] <= metrics["recall"]["5"] <= metrics["recall"]["10"] <= 1
+    out = card.main(["--model", str(f32), "--run", str(run), "--metrics", str(tmp_path / "m.json"),
+                     "--command", "python -m ceusp.export ...", "--out", str(tmp_path / "f32.card.json")])
+    c = json.loads(out.read_text())
+    assert c["sha256"] == card.sha256(f32)
+    assert c["input"]["shape"] == ["N", 3, 64, 64] and c["input"]["normalisation"]["in_graph"]
+    assert c["training"]["seed"] == 0 and c["training"]["epochs_done"] == 1
+    assert "R@1" in (tmp_path / "f32.md").read_text()

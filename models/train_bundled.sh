@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The bundled edge model, end to end: train (cpu preset) -> export f32 ONNX ->
+# int8 PTQ -> evaluate both with onnxruntime -> model cards.
+#
+#   bash models/train_bundled.sh DATA [EPOCHS]
+#
+# DATA is a dataset root in DenseUAV layout (the sim's output, or the real
+# DenseUAV). EPOCHS defaults to the cpu preset's 60. Re-running resumes the
+# training run from its last.pt. Environment:
+#   CEUSP_RUN     training run dir       (default models/runs/edge)
+#   CEUSP_BUNDLE  where artifacts go     (default models/bundled)
+#   CEUSP_VENV    the venv of setup.sh   (default ~/.cache/ceusp-edge/venv)
+#   CEUSP_SEED    training seed          (default 0)
+set -euo pipefail
+
+if [[ $# -lt 1 ]]; then
+    sed -n '2,15p' "$0"
+    exit 2
+fi
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+data="$(realpath "$1")"
+epochs="${2:-60}"
+run="${CEUSP_RUN:-$here/runs/edge}"
+dest="${CEUSP_BUNDLE:-$here/bundled}"
+seed="${CEUSP_SEED:-0}"
+venv="${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}"
+py="$venv/bin/python"
+name="ceusp_edge"
+
+bash "$here/setup.sh"
+export PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}"
+# glibc allocator settings measured to cut page-fault overhead (+16..44 % img/s).
+export MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=68719476736 MALLOC_TOP_PAD_=1073741824
+mkdir -p "$dest"
+
+commands=()
+step() {
+    echo "+ $*" >&2
+    commands+=("$*")
+    "$@"
+}
+
+step "$py" -m ceusp.train --data "$data" --out "$run" --preset cpu --epochs "$epochs" --seed "$seed" --resume
+step "$py" -m ceusp.export --checkpoint "$run/model.pt" --out "$dest/${name}_f32.onnx"
+step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --out "$dest/${name}_int8.onnx" \
+    --report "$dest/${name}_int8.quant.json"
+for precision in f32 int8; do
+    step "$py" -m ceusp.evaluate --data "$data" --onnx "$dest/${name}_${precision}.onnx" --cache-dir "$run/cache" \
+        --out "$dest/${name}_${precision}.metrics.json"
+done
+
+card_args=()
+for c in "${commands[@]}"; do card_args+=(--command "$c"); done
+"$py" -m ceusp.card --model "$dest/${name}_f32.onnx" --run "$run" \
+    --metrics "$dest/${name}_f32.metrics.json" "${card_args[@]}"
+"$py" -m ceusp.card --model "$dest/${name}_int8.onnx" --run "$run" \
+    --metrics "$dest/${name}_int8.metrics.json" --quant-report "$dest/${name}_int8.quant.json" "${card_args[@]}"
+echo "artifacts in $dest" >&2
