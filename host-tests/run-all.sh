@@ -54,6 +54,10 @@ export CEUSP_TABLE="$FW_OUT/table.bin" CEUSP_FW_REPORT="$FW_OUT/report.json"
 step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (release: the property tests quantize 2560-d galleries)"
 cargo test --workspace --release --all-features
 
+step "tests in debug (overflow checks on): the core's unit tests and the bad-input suites"
+cargo test -p ceusp-edge --lib --all-features
+cargo test -p host-tests --test robustness --test table_format
+
 step "models: the pinned Python toolchain (venv under ~/.cache) and its pytest suite"
 bash models/setup.sh
 "${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python" -m pytest models/tests -q -p no:cacheprovider

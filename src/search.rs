@@ -101,8 +101,14 @@ impl WindowTest {
             crate::geo::EARTH_RADIUS_M * core::f64::consts::PI / 180.0 / crate::geo::E7;
         let cos_lat = libm::cos(w.centre.lat_deg().to_radians()).max(1e-9);
         // +1 unit of slack so rounding never excludes a tile the exact test would keep.
-        let dlat = (w.radius_m / m_per_e7_lat) as i64 + 1;
-        let dlon = ((w.radius_m / (m_per_e7_lat * cos_lat)) as i64 + 1).min(3_600_000_000);
+        // Spans are capped at the whole globe, so a huge radius cannot overflow.
+        const GLOBE_E7: i64 = 3_600_000_000;
+        let dlat = ((w.radius_m / m_per_e7_lat) as i64)
+            .saturating_add(1)
+            .min(GLOBE_E7);
+        let dlon = ((w.radius_m / (m_per_e7_lat * cos_lat)) as i64)
+            .saturating_add(1)
+            .min(GLOBE_E7);
         Ok(WindowTest {
             frame,
             radius2: w.radius_m * w.radius_m,

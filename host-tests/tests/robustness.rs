@@ -59,6 +59,21 @@ proptest! {
     }
 }
 
+proptest! {
+    /// Any window — centre anywhere, any radius bits (NaN, ∞, huge, tiny) — is either
+    /// rejected as `BadWindow` or searched; never a panic (overflow checks in debug runs).
+    #[test]
+    fn arbitrary_windows(lat in -900_000_000i32..=900_000_000, lon in -1_800_000_000i32..=1_800_000_000, bits in any::<u64>()) {
+        let view = TableView::parse(EXAMPLE).unwrap();
+        let q = QueryCode::<6>::quantize(&[1.0, -1.0, 0.5, 0.0, 0.25, 2.0]).unwrap();
+        let w = GeoWindow { centre: GeoPoint::from_e7(lat, lon).unwrap(), radius_m: f64::from_bits(bits) };
+        match top_k::<_, 3>(&view, &q.as_query(), Some(&w)) {
+            Ok(top) => { let _ = Localizer::default().fix(&top); }
+            Err(e) => prop_assert_eq!(e, ceusp_edge::search::SearchError::BadWindow),
+        }
+    }
+}
+
 #[test]
 fn extreme_queries_on_a_valid_table() {
     let view = TableView::parse(EXAMPLE).unwrap();
