@@ -48,6 +48,8 @@ compile_error!(
 #[cfg(all(feature = "cli", not(feature = "sim")))]
 compile_error!("feature `cli` needs `sim` and `std`; enable them or drop `cli`");
 
+#[cfg(feature = "std")]
+pub mod dataset;
 pub mod descriptor;
 mod error;
 pub mod geo;
@@ -55,6 +57,8 @@ pub mod localize;
 pub mod metrics;
 pub mod protocol;
 pub mod search;
+#[cfg(feature = "sim")]
+pub mod sim;
 pub mod table;
 
 pub use error::{Error, ErrorKind};

@@ -1,0 +1,30 @@
+//! The synthetic world: a procedural, seeded city with DenseUAV-style satellite and drone
+//! views and GPS ground truth (feature `sim`).
+//!
+//! - [`world`]: the vector scene (roads, blocks, buildings, trees, cars, water) and its
+//!   spatial index;
+//! - [`appearance`]: epochs (current / `_old` satellite vintages, drone campaign) and materials;
+//! - [`render`]: orthophoto tiles, satellite crops, perspective drone views;
+//! - [`camera`], [`sensor`]: the drone camera and imaging chain;
+//! - [`layout`]: location sampling and the DenseUAV-layout writer;
+//! - [`flight`]: continuous trajectories with per-frame ground truth;
+//! - [`baseline`]: non-learned descriptors that calibrate the task's difficulty.
+//!
+//! Everything is a pure function of the seed: each object, tile and image draws from its
+//! own keyed generator ([`rng`]), so output is byte-identical across runs and thread counts.
+
+pub mod appearance;
+pub mod baseline;
+pub mod camera;
+mod error;
+pub mod flight;
+pub mod geom;
+pub mod layout;
+pub mod noise;
+pub mod render;
+pub mod rng;
+pub mod sensor;
+pub mod world;
+
+pub use error::SimError;
+pub use layout::{generate_dataset, DatasetSpec, GenerationReport, Preset};
