@@ -37,6 +37,9 @@ step "clippy: $THUMB, no default features (no allocator), with and without defmt
 cargo clippy -p ceusp-edge --lib --no-default-features --target "$THUMB" -- -D warnings
 cargo clippy -p ceusp-edge --lib --no-default-features --features defmt --target "$THUMB" -- -D warnings
 
+step "rustdoc: the crate's docs build without warnings (broken links fail)"
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p ceusp-edge --all-features
+
 step "build: the no_std core for $THUMB"
 cargo build -p ceusp-edge --lib --release --no-default-features --target "$THUMB"
 

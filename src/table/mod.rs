@@ -6,7 +6,7 @@
 //! - `TableBuilder` (feature `std`) collects descriptors and writes a `Vec<u8>` image.
 //!
 //! All three are searched through the [`Gallery`] trait. The byte layout is specified in
-//! `FORMAT.md` at the repository root; [`format`] holds its constants.
+//! `FORMAT.md` at the repository root; [`format`](mod@format) holds its constants.
 
 #[cfg(feature = "std")]
 mod builder;
