@@ -43,6 +43,14 @@ RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p ceusp-edge --all-features
 step "build: the no_std core for $THUMB"
 cargo build -p ceusp-edge --lib --release --no-default-features --target "$THUMB"
 
+step "models: the pinned Python toolchain (venv under ~/.cache) and its pytest suite"
+bash models/setup.sh
+"${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python" -m pytest models/tests -q -p no:cacheprovider
+
+step "encoder fixture: a CEUSP ONNX model, test images and their onnxruntime descriptors"
+export CEUSP_ENCODER_FIXTURE="$CARGO_TARGET_DIR/encoder-fixture"
+(cd models && "${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python" -m ceusp.fixture --out "$CEUSP_ENCODER_FIXTURE")
+
 step "firmware: the table fixture, then builds with a good and a corrupt table"
 cargo run --release -q -p host-tests --bin firmware-fixture -- "$FW_OUT"
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo clippy --release -- -D warnings)
@@ -60,10 +68,6 @@ cargo test --workspace --release --all-features
 step "tests in debug (overflow checks on): the core's unit tests and the bad-input suites"
 cargo test -p ceusp-edge --lib --all-features
 cargo test -p host-tests --test robustness --test table_format
-
-step "models: the pinned Python toolchain (venv under ~/.cache) and its pytest suite"
-bash models/setup.sh
-"${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python" -m pytest models/tests -q -p no:cacheprovider
 
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
 bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"

@@ -36,6 +36,8 @@
 //! - `defmt`: `defmt::Format` on the public types, for firmware logs.
 //! - `sim`: the synthetic world (procedural city, satellite and drone views) and the
 //!   DenseUAV / University-1652 dataset readers.
+//! - `tract`: the ONNX encoder (tract-onnx) and the image preprocessing of the model's
+//!   input contract.
 //! - `cli`: the `ceusp` command-line tool.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
@@ -51,6 +53,8 @@ compile_error!("feature `cli` needs `sim` and `std`; enable them or drop `cli`")
 #[cfg(feature = "std")]
 pub mod dataset;
 pub mod descriptor;
+#[cfg(feature = "tract")]
+pub mod encoder;
 mod error;
 pub mod geo;
 pub mod localize;

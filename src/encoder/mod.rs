@@ -1,0 +1,337 @@
+//! The CEUSP encoder (feature `tract`): an ONNX model run by tract-onnx, turning images
+//! into descriptors.
+//!
+//! The model is loaded, checked against the input contract (`N×3×S×S` `f32`, output
+//! `N×D`), optimised once for a batch of one, and kept; a second plan for a fixed batch
+//! is built on first use of [`Encoder::encode_batch`] (gallery building).
+//!
+//! ```no_run
+//! use ceusp_edge::encoder::{Encoder, InputContract};
+//! let enc = Encoder::load("models/bundled/ceusp_edge_int8.onnx".as_ref(), InputContract::new(160))?;
+//! let descriptor = enc.encode_path("frame.jpg".as_ref())?;   // 2560 components
+//! # Ok::<(), ceusp_edge::encoder::EncoderError>(())
+//! ```
+
+pub mod preprocess;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use image::DynamicImage;
+use tract_onnx::prelude::*;
+use tract_onnx::tract_hir::infer::GenericFactoid;
+
+use crate::ErrorKind;
+
+/// What the model expects: the square input side and the descriptor length.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct InputContract {
+    /// Input side S (the model card's `input.size`).
+    pub size: u32,
+    /// Descriptor components D (CEUSP: 2560).
+    pub descriptor_dim: usize,
+    /// Images per run of the batch plan.
+    pub batch: usize,
+}
+
+impl InputContract {
+    /// A CEUSP model at `size`×`size` (2560-d output, batch plan of 8).
+    pub const fn new(size: u32) -> Self {
+        InputContract {
+            size,
+            descriptor_dim: crate::descriptor::CEUSP_DIM,
+            batch: 8,
+        }
+    }
+}
+
+/// Why the encoder could not load or run.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum EncoderError {
+    /// The model or image file does not exist.
+    MissingFile(PathBuf),
+    /// A file could not be read.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The image is truncated or corrupt.
+    BadImage {
+        /// The file, when known.
+        path: Option<PathBuf>,
+        /// The decoder's message.
+        message: String,
+    },
+    /// The image format is not supported.
+    UnsupportedImage(String),
+    /// tract rejected the model (unsupported operator, malformed graph, …).
+    Model {
+        /// The model file.
+        path: PathBuf,
+        /// tract's message chain.
+        message: String,
+    },
+    /// The model's input shape is not `N×3×S×S` for the contract's S.
+    InputShape {
+        /// What the contract expects.
+        expected: String,
+        /// What the model declares.
+        found: String,
+    },
+    /// The model's output is not `N×D` for the contract's D.
+    OutputShape {
+        /// What the contract expects.
+        expected: String,
+        /// What the model produces.
+        found: String,
+    },
+    /// Running the model failed.
+    Run(String),
+}
+
+impl EncoderError {
+    fn io(path: &Path, source: std::io::Error) -> Self {
+        if source.kind() == std::io::ErrorKind::NotFound {
+            EncoderError::MissingFile(path.to_path_buf())
+        } else {
+            EncoderError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        }
+    }
+
+    fn from_image(e: image::ImageError) -> Self {
+        match e {
+            image::ImageError::Unsupported(u) => EncoderError::UnsupportedImage(u.to_string()),
+            other => EncoderError::BadImage {
+                path: None,
+                message: other.to_string(),
+            },
+        }
+    }
+
+    fn with_path(self, p: &Path) -> Self {
+        match self {
+            EncoderError::BadImage { message, .. } => EncoderError::BadImage {
+                path: Some(p.to_path_buf()),
+                message,
+            },
+            e => e,
+        }
+    }
+}
+
+impl fmt::Display for EncoderError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            EncoderError::MissingFile(p) => write!(f, "{}: file not found", p.display()),
+            EncoderError::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            EncoderError::BadImage {
+                path: Some(p),
+                message,
+            } => write!(f, "{}: corrupt image: {message}", p.display()),
+            EncoderError::BadImage {
+                path: None,
+                message,
+            } => write!(f, "corrupt image: {message}"),
+            EncoderError::UnsupportedImage(m) => write!(f, "unsupported image: {m}"),
+            EncoderError::Model { path, message } => {
+                write!(f, "{}: model rejected by tract: {message}", path.display())
+            }
+            EncoderError::InputShape { expected, found } => {
+                write!(f, "model input is {found}, the contract expects {expected}")
+            }
+            EncoderError::OutputShape { expected, found } => {
+                write!(
+                    f,
+                    "model output is {found}, the contract expects {expected}"
+                )
+            }
+            EncoderError::Run(m) => write!(f, "encoder run failed: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for EncoderError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            EncoderError::Io { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+impl crate::Error for EncoderError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            EncoderError::MissingFile(_) => ErrorKind::InvalidInput,
+            EncoderError::Io { .. } | EncoderError::Run(_) => ErrorKind::Other,
+            EncoderError::BadImage { .. } => ErrorKind::Corrupt,
+            EncoderError::UnsupportedImage(_) | EncoderError::Model { .. } => {
+                ErrorKind::Unsupported
+            }
+            EncoderError::InputShape { .. } | EncoderError::OutputShape { .. } => {
+                ErrorKind::DimensionMismatch
+            }
+        }
+    }
+}
+
+type Plan = std::sync::Arc<TypedRunnableModel>;
+
+/// A loaded, optimised encoder.
+pub struct Encoder {
+    path: PathBuf,
+    contract: InputContract,
+    single: Plan,
+    batched: OnceLock<Result<Plan, String>>,
+}
+
+fn chain(e: TractError) -> String {
+    format!("{e:#}")
+}
+
+impl Encoder {
+    /// Loads `path`, checks it against `contract`, optimises it for one image.
+    pub fn load(path: &Path, contract: InputContract) -> Result<Self, EncoderError> {
+        if !path.is_file() {
+            return Err(EncoderError::MissingFile(path.to_path_buf()));
+        }
+        let single = Self::plan(path, contract, 1)?;
+        Ok(Encoder {
+            path: path.to_path_buf(),
+            contract,
+            single,
+            batched: OnceLock::new(),
+        })
+    }
+
+    fn plan(path: &Path, c: InputContract, batch: usize) -> Result<Plan, EncoderError> {
+        let model_err = |e: TractError| EncoderError::Model {
+            path: path.to_path_buf(),
+            message: chain(e),
+        };
+        let mut model = tract_onnx::onnx().model_for_path(path).map_err(model_err)?;
+        let s = c.size as usize;
+        let expected = format!("N×3×{s}×{s} f32");
+        let declared = model.input_fact(0).map_err(model_err)?.clone();
+        let fits = match declared.shape.dims().collect::<Vec<_>>().as_slice() {
+            // Unknown or symbolic dims are accepted here; the optimiser checks them below.
+            [_, ch, h, w] => [ch, h, w].iter().zip([3, s, s]).all(|(d, want)| match d {
+                GenericFactoid::Only(dim) => dim.to_i64().map(|v| v == want as i64).unwrap_or(true),
+                GenericFactoid::Any => true,
+            }),
+            _ => false,
+        };
+        if !fits {
+            return Err(EncoderError::InputShape {
+                expected,
+                found: format!("{declared:?}"),
+            });
+        }
+        model
+            .set_input_fact(0, f32::fact([batch, 3, s, s]).into())
+            .map_err(model_err)?;
+        let typed = model.into_optimized().map_err(model_err)?;
+        let out = typed.output_fact(0).map_err(model_err)?;
+        let dims: Vec<Option<i64>> = out.shape.iter().map(|d| d.to_i64().ok()).collect();
+        if dims != [Some(batch as i64), Some(c.descriptor_dim as i64)] {
+            return Err(EncoderError::OutputShape {
+                expected: format!("{batch}×{}", c.descriptor_dim),
+                found: format!("{:?}", out.shape),
+            });
+        }
+        typed.into_runnable().map_err(model_err)
+    }
+
+    /// The contract the encoder was loaded with.
+    pub fn contract(&self) -> InputContract {
+        self.contract
+    }
+
+    /// Descriptor of one decoded image.
+    pub fn encode(&self, img: &DynamicImage) -> Result<Vec<f32>, EncoderError> {
+        let mut input = Vec::new();
+        preprocess::push_tensor(
+            &preprocess::rgb_resized(img, self.contract.size),
+            &mut input,
+        );
+        let mut out = self.run(&self.single, input, 1)?;
+        Ok(out.swap_remove(0))
+    }
+
+    /// Descriptor of an image file.
+    pub fn encode_path(&self, path: &Path) -> Result<Vec<f32>, EncoderError> {
+        self.encode(&preprocess::load(path)?)
+    }
+
+    /// Descriptor of pixels already resized to S×S (row-major RGB, `3·S·S` bytes).
+    pub fn encode_rgb8(&self, pixels: &[u8]) -> Result<Vec<f32>, EncoderError> {
+        let s = self.contract.size;
+        let rgb = image::RgbImage::from_raw(s, s, pixels.to_vec()).ok_or_else(|| {
+            EncoderError::InputShape {
+                expected: format!("{} bytes ({s}×{s} RGB)", 3 * s * s),
+                found: format!("{} bytes", pixels.len()),
+            }
+        })?;
+        let mut input = Vec::new();
+        preprocess::push_tensor(&rgb, &mut input);
+        let mut out = self.run(&self.single, input, 1)?;
+        Ok(out.swap_remove(0))
+    }
+
+    /// Descriptors of many images, `contract.batch` per graph run (the last run is
+    /// padded with blank images, whose outputs are dropped).
+    pub fn encode_batch(&self, images: &[DynamicImage]) -> Result<Vec<Vec<f32>>, EncoderError> {
+        let b = self.contract.batch.max(1);
+        let plan = self
+            .batched
+            .get_or_init(|| Self::plan(&self.path, self.contract, b).map_err(|e| e.to_string()))
+            .as_ref()
+            .map_err(|m| EncoderError::Run(m.clone()))?;
+        let s = self.contract.size as usize;
+        let mut out = Vec::with_capacity(images.len());
+        for chunk in images.chunks(b) {
+            let mut input = Vec::with_capacity(b * 3 * s * s);
+            for img in chunk {
+                preprocess::push_tensor(
+                    &preprocess::rgb_resized(img, self.contract.size),
+                    &mut input,
+                );
+            }
+            input.resize(b * 3 * s * s, 0.0);
+            let mut d = self.run(plan, input, b)?;
+            d.truncate(chunk.len());
+            out.extend(d);
+        }
+        Ok(out)
+    }
+
+    fn run(
+        &self,
+        plan: &Plan,
+        input: Vec<f32>,
+        batch: usize,
+    ) -> Result<Vec<Vec<f32>>, EncoderError> {
+        let s = self.contract.size as usize;
+        let run_err = |e: TractError| EncoderError::Run(chain(e));
+        let tensor = Tensor::from_shape(&[batch, 3, s, s], &input).map_err(run_err)?;
+        let result = plan.run(tvec!(tensor.into())).map_err(run_err)?;
+        let out = result[0].clone().into_tensor();
+        let view = out.to_plain_array_view::<f32>().map_err(run_err)?;
+        let d = self.contract.descriptor_dim;
+        let flat: Vec<f32> = view.iter().copied().collect();
+        if flat.len() != batch * d {
+            return Err(EncoderError::OutputShape {
+                expected: format!("{batch}×{d}"),
+                found: format!("{:?}", out.shape()),
+            });
+        }
+        Ok(flat.chunks(d).map(<[f32]>::to_vec).collect())
+    }
+}
