@@ -66,7 +66,8 @@ step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (releas
 cargo test --workspace --release --all-features
 
 step "tests in debug (overflow checks on): the core's unit tests and the bad-input suites"
-cargo test -p ceusp-edge --lib --all-features
+# Same feature set as host-tests' dependency, so both share one debug build of the deps.
+cargo test -p ceusp-edge --lib --features sim,tract
 cargo test -p host-tests --test robustness --test table_format
 
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
