@@ -236,13 +236,7 @@ impl crate::Error for FrameError {
     }
 }
 
-fn le32(b: &[u8], at: usize) -> u32 {
-    let mut a = [0u8; 4];
-    if let Some(s) = b.get(at..at + 4) {
-        a.copy_from_slice(s);
-    }
-    u32::from_le_bytes(a)
-}
+use crate::table::format::read_u32 as le32;
 
 fn f32_at(b: &[u8], at: usize) -> f32 {
     f32::from_bits(le32(b, at))

@@ -256,13 +256,7 @@ impl Encoder {
 
     /// Descriptor of one decoded image.
     pub fn encode(&self, img: &DynamicImage) -> Result<Vec<f32>, EncoderError> {
-        let mut input = Vec::new();
-        preprocess::push_tensor(
-            &preprocess::rgb_resized(img, self.contract.size),
-            &mut input,
-        );
-        let mut out = self.run(&self.single, input, 1)?;
-        Ok(out.swap_remove(0))
+        self.encode_one(&preprocess::rgb_resized(img, self.contract.size))
     }
 
     /// Descriptor of an image file.
@@ -279,8 +273,13 @@ impl Encoder {
                 found: format!("{} bytes", pixels.len()),
             }
         })?;
+        self.encode_one(&rgb)
+    }
+
+    /// One S×S image through the single-image plan.
+    fn encode_one(&self, rgb: &image::RgbImage) -> Result<Vec<f32>, EncoderError> {
         let mut input = Vec::new();
-        preprocess::push_tensor(&rgb, &mut input);
+        preprocess::push_tensor(rgb, &mut input);
         let mut out = self.run(&self.single, input, 1)?;
         Ok(out.swap_remove(0))
     }
