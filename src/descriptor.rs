@@ -78,7 +78,7 @@ fn check_dim(found: usize, expected: usize) -> Result<(), DescriptorError> {
 }
 
 /// Euclidean norm, accumulated in `f64` so long vectors lose nothing.
-fn norm(v: &[f32]) -> f64 {
+pub(crate) fn norm(v: &[f32]) -> f64 {
     libm::sqrt(v.iter().map(|&x| x as f64 * x as f64).sum::<f64>())
 }
 
@@ -172,13 +172,24 @@ pub struct Query<'a> {
 impl<'a> Query<'a> {
     /// From codes and their scale (finite, ≥ 0), e.g. as received over a serial link.
     pub fn new(codes: &'a [i8], scale: f32) -> Result<Self, DescriptorError> {
+        Self::check(codes, scale)?;
+        Ok(Query { codes, scale })
+    }
+
+    /// For codes already checked by [`Query::new`] (e.g. an owned query buffer).
+    #[cfg(feature = "std")]
+    pub(crate) fn from_checked(codes: &'a [i8], scale: f32) -> Self {
+        Query { codes, scale }
+    }
+
+    fn check(codes: &[i8], scale: f32) -> Result<(), DescriptorError> {
         if codes.is_empty() || codes.len() > MAX_DIM {
             return Err(DescriptorError::BadDimension(codes.len()));
         }
         if !scale.is_finite() || scale < 0.0 {
             return Err(DescriptorError::NonFinite);
         }
-        Ok(Query { codes, scale })
+        Ok(())
     }
 
     /// The int8 components.

@@ -4,12 +4,16 @@
 //! estimate of the cosine similarity of the two descriptors. Results are sorted by score,
 //! highest first; equal scores keep table order (lower entry index first), so the result
 //! is a pure function of the table and the query — the same on a host and on a Cortex-M.
+//!
+//! A query code is made from a raw descriptor by [`prepare_query`] (no allocation; the
+//! table's codec decides how: Int8 quantizes the descriptor, PcaInt8 projects it first),
+//! or on the host by [`QueryBuf::prepare`] (feature `std`).
 
 use core::fmt;
 
-use crate::descriptor::{dot_i8_same_len, Query};
+use crate::descriptor::{dot_i8_same_len, quantize_into, DescriptorError, Query};
 use crate::geo::{GeoPoint, LocalFrame};
-use crate::table::Gallery;
+use crate::table::{Codec, Gallery};
 
 /// One search hit.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,9 +45,10 @@ pub struct GeoWindow {
     pub radius_m: f64,
 }
 
-/// Why a search could not run.
+/// Why a search could not run, or a query could not be prepared.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum SearchError {
     /// The query code's length differs from the table's code length.
     DimensionMismatch {
@@ -54,6 +59,25 @@ pub enum SearchError {
     },
     /// The window radius is negative or not finite.
     BadWindow,
+    /// The descriptor's length differs from the table's descriptor dimension.
+    DescriptorMismatch {
+        /// The table's descriptor dimension.
+        expected: usize,
+        /// The descriptor's length.
+        found: usize,
+    },
+    /// The work buffer of [`prepare_query`] is shorter than the table's code length.
+    WorkTooSmall {
+        /// Components needed (the code length).
+        needed: usize,
+        /// Components given.
+        found: usize,
+    },
+    /// The descriptor could not be encoded (NaN/∞ component, all zeros, …).
+    Descriptor(DescriptorError),
+    /// The table's codec cannot encode queries here (e.g. a PcaInt8 gallery that
+    /// provides no [`Gallery::projection`]).
+    UnsupportedCodec(u8),
 }
 
 impl fmt::Display for SearchError {
@@ -66,6 +90,18 @@ impl fmt::Display for SearchError {
                 )
             }
             SearchError::BadWindow => f.write_str("search window radius must be finite and >= 0"),
+            SearchError::DescriptorMismatch { expected, found } => write!(
+                f,
+                "descriptor has {found} components, table expects {expected}"
+            ),
+            SearchError::WorkTooSmall { needed, found } => write!(
+                f,
+                "query work buffer has {found} components, needs {needed}"
+            ),
+            SearchError::Descriptor(e) => write!(f, "query descriptor: {e}"),
+            SearchError::UnsupportedCodec(c) => {
+                write!(f, "cannot encode a query for table codec {c}")
+            }
         }
     }
 }
@@ -75,9 +111,124 @@ impl core::error::Error for SearchError {}
 impl crate::Error for SearchError {
     fn kind(&self) -> crate::ErrorKind {
         match self {
-            SearchError::DimensionMismatch { .. } => crate::ErrorKind::DimensionMismatch,
+            SearchError::DimensionMismatch { .. } | SearchError::DescriptorMismatch { .. } => {
+                crate::ErrorKind::DimensionMismatch
+            }
             SearchError::BadWindow => crate::ErrorKind::InvalidInput,
+            SearchError::WorkTooSmall { .. } => crate::ErrorKind::Capacity,
+            SearchError::Descriptor(e) => crate::Error::kind(e),
+            SearchError::UnsupportedCodec(_) => crate::ErrorKind::Unsupported,
         }
+    }
+}
+
+impl From<DescriptorError> for SearchError {
+    fn from(e: DescriptorError) -> Self {
+        SearchError::Descriptor(e)
+    }
+}
+
+/// Encodes a raw (not necessarily normalised) descriptor as a query for `gallery`,
+/// without allocating: the query borrows `codes`.
+///
+/// - `descriptor.len()` must equal `gallery.descriptor_dim()` (else `DescriptorMismatch`);
+/// - `codes.len()` must equal `gallery.code_len()` (else `DimensionMismatch`);
+/// - Int8 tables quantize the descriptor; `work` is unused (may be empty).
+/// - PcaInt8 tables project it through [`Gallery::projection`] into `work`
+///   (at least `code_len` components, else `WorkTooSmall`), then quantize.
+///
+/// ```
+/// use ceusp_edge::{geo::GeoPoint, search::{prepare_query, top_k, TopK}, table::{RamTable, TableMeta}};
+/// let mut t: RamTable<4, 3> = RamTable::new(TableMeta::new(GeoPoint::from_degrees(0.0, 0.0)?));
+/// t.insert(9, GeoPoint::from_degrees(0.001, 0.0)?, &[0.0, 1.0, 0.0])?;
+/// let mut codes = [0i8; 3];
+/// let q = prepare_query(&t, &[0.1, 2.0, 0.0], &mut [], &mut codes)?;
+/// let top: TopK<1> = top_k(&t, &q, None)?;
+/// assert_eq!(top[0].tile_id, 9);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn prepare_query<'b, G: Gallery + ?Sized>(
+    gallery: &G,
+    descriptor: &[f32],
+    work: &mut [f32],
+    codes: &'b mut [i8],
+) -> Result<Query<'b>, SearchError> {
+    let dim = gallery.descriptor_dim();
+    if descriptor.len() != dim {
+        return Err(SearchError::DescriptorMismatch {
+            expected: dim,
+            found: descriptor.len(),
+        });
+    }
+    let code_len = gallery.code_len();
+    if codes.len() != code_len {
+        return Err(SearchError::DimensionMismatch {
+            expected: code_len,
+            found: codes.len(),
+        });
+    }
+    let codec = gallery.meta().codec;
+    let scale = match codec {
+        Codec::Int8 => {
+            if code_len != dim {
+                return Err(SearchError::UnsupportedCodec(codec.id()));
+            }
+            quantize_into(descriptor, codes)?
+        }
+        Codec::PcaInt8 => {
+            let p = gallery
+                .projection()
+                .filter(|p| p.input_dim() == dim && p.output_dim() == code_len)
+                .ok_or(SearchError::UnsupportedCodec(codec.id()))?;
+            let found = work.len();
+            let work = work.get_mut(..code_len).ok_or(SearchError::WorkTooSmall {
+                needed: code_len,
+                found,
+            })?;
+            crate::table::projection_encode(&p, descriptor, work, codes)?
+        }
+    };
+    let codes: &'b [i8] = codes;
+    Ok(Query::new(codes, scale)?)
+}
+
+/// An owned query code (feature `std`): [`prepare_query`] with its buffers allocated.
+#[cfg(feature = "std")]
+#[derive(Clone, Debug, PartialEq)]
+pub struct QueryBuf {
+    codes: std::vec::Vec<i8>,
+    scale: f32,
+}
+
+#[cfg(feature = "std")]
+impl QueryBuf {
+    /// Encodes `descriptor` for `gallery` (errors as [`prepare_query`]).
+    pub fn prepare<G: Gallery + ?Sized>(
+        gallery: &G,
+        descriptor: &[f32],
+    ) -> Result<Self, SearchError> {
+        let mut codes = std::vec![0i8; gallery.code_len()];
+        let mut work = match gallery.meta().codec {
+            Codec::Int8 => std::vec::Vec::new(),
+            Codec::PcaInt8 => std::vec![0.0f32; gallery.code_len()],
+        };
+        let scale = prepare_query(gallery, descriptor, &mut work, &mut codes)?.scale();
+        Ok(QueryBuf { codes, scale })
+    }
+
+    /// The borrowed query [`top_k`] takes.
+    pub fn as_query(&self) -> Query<'_> {
+        Query::from_checked(&self.codes, self.scale)
+    }
+
+    /// The int8 components.
+    pub fn codes(&self) -> &[i8] {
+        &self.codes
+    }
+
+    /// The dequantization scale.
+    pub fn scale(&self) -> f32 {
+        self.scale
     }
 }
 

@@ -60,6 +60,8 @@ fn answer(
     match top_k::<_, K>(table, query, window) {
         Err(SearchError::DimensionMismatch { .. }) => none(FixStatus::DimensionMismatch),
         Err(SearchError::BadWindow) => none(FixStatus::BadQuery),
+        // `SearchError` is non-exhaustive (query-preparation errors); none arise here.
+        Err(_) => none(FixStatus::BadQuery),
         Ok(top) => match Localizer::default().fix(&top) {
             Ok(fix) => FixReport {
                 status: FixStatus::Ok,

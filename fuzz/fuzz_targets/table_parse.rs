@@ -1,5 +1,6 @@
 //! Any bytes → `TableView::parse`; whatever it accepts is searched (with and without a
-//! window) and localized. Nothing may panic.
+//! window) and localized. Nothing may panic. Codec-2 (PcaInt8) tables also get a raw
+//! descriptor through `prepare_query`, which projects it with the table's parameters.
 //!
 //! The first input byte picks whether the CRC is re-sealed before parsing, so the
 //! fuzzer gets past the checksum to the field checks and the search.
@@ -7,7 +8,7 @@
 
 use ceusp_edge::descriptor::Query;
 use ceusp_edge::localize::Localizer;
-use ceusp_edge::search::{top_k, GeoWindow, TopK};
+use ceusp_edge::search::{prepare_query, top_k, GeoWindow, TopK};
 use ceusp_edge::table::{format, Gallery, TableView};
 use libfuzzer_sys::fuzz_target;
 
@@ -29,5 +30,13 @@ fuzz_target!(|data: &[u8]| {
     }
     for e in view.iter() {
         let _ = e.tile_id;
+    }
+    // A raw descriptor through the table's codec (projection for PcaInt8).
+    let desc: Vec<f32> = (0..view.descriptor_dim()).map(|i| ((i as f32) * 0.37 + mode as f32).sin()).collect();
+    let mut work = vec![0.0f32; view.code_len()];
+    let mut codes = vec![0i8; view.code_len()];
+    if let Ok(q) = prepare_query(&view, &desc, &mut work, &mut codes) {
+        let top: TopK<8> = top_k(&view, &q, None).expect("prepared query matches the table");
+        let _ = Localizer::default().fix(&top);
     }
 });

@@ -3,7 +3,7 @@
 use std::collections::HashSet;
 use std::vec::Vec;
 
-use super::{format, Codec, EntryRef, TableError, TableMeta};
+use super::{format, projection, Codec, EntryRef, Field, PcaParams, TableError, TableMeta};
 use crate::descriptor::quantize_into;
 use crate::geo::GeoPoint;
 
@@ -25,25 +25,81 @@ struct Row {
 /// assert_eq!(view.entry(0).unwrap().tile_id, 7);
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
+///
+/// For the compact [`Codec::PcaInt8`] codec, fit a projection first and use
+/// [`TableBuilder::with_pca`]:
+///
+/// ```
+/// use ceusp_edge::{geo::GeoPoint, table::{Codec, Gallery, PcaParams, TableBuilder, TableMeta, TableView}};
+/// use ceusp_edge::search::{prepare_query, top_k, TopK};
+/// let tiles: Vec<Vec<f32>> = (0..32)
+///     .map(|i| (0..16).map(|d| ((i * 7 + d * 3) % 11) as f32 - 5.0).collect())
+///     .collect();
+/// let pca = PcaParams::fit(&tiles, 4)?; // 16-d descriptors → 4-byte codes
+/// let origin = GeoPoint::from_degrees(30.0, 120.0)?;
+/// let mut b = TableBuilder::with_pca(TableMeta::new(origin), pca);
+/// for (i, t) in tiles.iter().enumerate() {
+///     b.push(i as u32, origin, t)?;
+/// }
+/// let image = b.build()?;
+/// let view = TableView::parse_expecting(&image, 16)?;
+/// assert_eq!((view.meta().codec, view.code_len()), (Codec::PcaInt8, 4));
+/// // A query goes through the table's projection.
+/// let (mut work, mut codes) = ([0.0f32; 4], [0i8; 4]);
+/// let q = prepare_query(&view, &tiles[5], &mut work, &mut codes)?;
+/// let top: TopK<1> = top_k(&view, &q, None)?;
+/// assert!(top[0].score > 0.99);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub struct TableBuilder {
     meta: TableMeta,
     descriptor_dim: usize,
+    code_len: usize,
+    pca: Option<PcaParams>,
     rows: Vec<Row>,
     ids: HashSet<u32>,
 }
 
 impl TableBuilder {
-    /// A builder for descriptors of `descriptor_dim` components.
+    /// A builder for descriptors of `descriptor_dim` components, stored with the codec
+    /// of `meta` — which must be [`Codec::Int8`] here: a [`Codec::PcaInt8`] table needs
+    /// its projection ([`TableBuilder::with_pca`]), and `push`/`build` return
+    /// `BadField(CodecParams)` without it.
     pub fn new(meta: TableMeta, descriptor_dim: usize) -> Self {
         TableBuilder {
             meta,
             descriptor_dim,
+            code_len: descriptor_dim,
+            pca: None,
             rows: Vec::new(),
             ids: HashSet::new(),
         }
     }
 
-    /// Quantizes and adds one tile. Tile ids must be unique.
+    /// A builder for a [`Codec::PcaInt8`] table with this projection: descriptors of
+    /// `params.input_dim()` components, codes of `params.output_dim()` bytes. Sets
+    /// `meta.codec`.
+    pub fn with_pca(meta: TableMeta, params: PcaParams) -> Self {
+        TableBuilder {
+            meta: TableMeta {
+                codec: Codec::PcaInt8,
+                ..meta
+            },
+            descriptor_dim: params.input_dim(),
+            code_len: params.output_dim(),
+            pca: Some(params),
+            rows: Vec::new(),
+            ids: HashSet::new(),
+        }
+    }
+
+    /// The projection of a PcaInt8 builder.
+    pub fn pca(&self) -> Option<&PcaParams> {
+        self.pca.as_ref()
+    }
+
+    /// Encodes (Int8: quantizes; PcaInt8: projects and quantizes) and adds one tile.
+    /// Tile ids must be unique.
     pub fn push(
         &mut self,
         tile_id: u32,
@@ -59,12 +115,20 @@ impl TableBuilder {
         if self.ids.contains(&tile_id) {
             return Err(TableError::DuplicateTile(tile_id));
         }
-        let codes = match self.meta.codec {
-            Codec::Int8 => {
+        let codes = match (self.meta.codec, &self.pca) {
+            (Codec::Int8, _) => {
                 let mut codes = vec![0i8; self.descriptor_dim];
                 let scale = quantize_into(descriptor, &mut codes)?;
                 (codes, scale)
             }
+            (Codec::PcaInt8, Some(pca)) => {
+                let mut work = vec![0.0f32; self.code_len];
+                let mut codes = vec![0i8; self.code_len];
+                let scale =
+                    projection::encode(&pca.projection(), descriptor, &mut work, &mut codes)?;
+                (codes, scale)
+            }
+            (Codec::PcaInt8, None) => return Err(TableError::BadField(Field::CodecParams)),
         };
         self.ids.insert(tile_id);
         self.rows.push(Row {
@@ -89,10 +153,16 @@ impl TableBuilder {
     /// Writes the image.
     pub fn build(&self) -> Result<Vec<u8>, TableError> {
         if self.descriptor_dim == 0 || self.descriptor_dim > crate::descriptor::MAX_DIM {
-            return Err(TableError::BadField(super::Field::DescriptorDim));
+            return Err(TableError::BadField(Field::DescriptorDim));
         }
-        let stride = format::entry_stride(self.meta.codec.code_len(self.descriptor_dim));
-        let len = format::image_len(0, stride, self.rows.len()).ok_or(TableError::SizeOverflow)?;
+        let params: &[u8] = match (self.meta.codec, &self.pca) {
+            (Codec::Int8, _) => &[],
+            (Codec::PcaInt8, Some(pca)) => pca.as_bytes(),
+            (Codec::PcaInt8, None) => return Err(TableError::BadField(Field::CodecParams)),
+        };
+        let stride = format::entry_stride(self.code_len);
+        let len = format::image_len(params.len(), stride, self.rows.len())
+            .ok_or(TableError::SizeOverflow)?;
         let mut out = vec![0u8; len];
         let rows = self.rows.iter().map(|r| EntryRef {
             tile_id: r.tile_id,
@@ -100,7 +170,14 @@ impl TableBuilder {
             scale: r.scale,
             codes: &r.codes,
         });
-        let n = format::write_image(&self.meta, self.descriptor_dim, rows, &mut out)?;
+        let n = format::write_image(
+            &self.meta,
+            self.descriptor_dim,
+            self.code_len,
+            params,
+            rows,
+            &mut out,
+        )?;
         out.truncate(n);
         Ok(out)
     }

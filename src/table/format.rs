@@ -3,7 +3,8 @@
 //! ```text
 //! offset  size  field
 //! 0       96    header (below)
-//! 96      P     codec parameters (P = params_len, a multiple of 4; 0 for Int8)
+//! 96      P     codec parameters (P = params_len, a multiple of 4; 0 for Int8,
+//!               8·K + round_up_4(K·D) for PcaInt8: see [`params_len`])
 //! 96+P    N·S   N entry records of S = entry_stride bytes each
 //! end-4   4     CRC-32 (ISO-HDLC, as zlib) of every byte before it, u32 LE
 //! ```
@@ -83,6 +84,39 @@ pub mod entry_offset {
 /// Record stride for a code length: fixed part plus code rounded up to 4 bytes.
 pub const fn entry_stride(code_len: usize) -> usize {
     ENTRY_FIXED_LEN + code_len.div_ceil(4) * 4
+}
+
+/// Bytes of the codec-parameter section for `codec` with descriptor dimension `D` and
+/// code length `K`, or `None` if it does not fit a `u32` (or a `usize`).
+///
+/// Int8: 0. PcaInt8: `8·K + round_up_4(K·D)` — `f32 row_scale[K]`, `f32 offset[K]`,
+/// `i8 weight[K][D]`, zero padding to a multiple of 4.
+pub fn params_len(codec: Codec, descriptor_dim: usize, code_len: usize) -> Option<usize> {
+    match codec {
+        Codec::Int8 => Some(0),
+        Codec::PcaInt8 => {
+            let (k, d) = (code_len as u64, descriptor_dim as u64);
+            let weights = k.checked_mul(d)?.checked_add(3)? / 4 * 4;
+            let total = k.checked_mul(8)?.checked_add(weights)?;
+            if total > u32::MAX as u64 {
+                return None;
+            }
+            usize::try_from(total).ok()
+        }
+    }
+}
+
+/// Checks the header's code length for `codec` and descriptor dimension `dim`.
+pub(crate) fn check_code_len(codec: Codec, dim: usize, code_len: usize) -> Result<(), TableError> {
+    let ok = match codec.code_len(dim) {
+        Some(fixed) => code_len == fixed,
+        None => code_len >= 1 && code_len <= dim,
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(TableError::BadField(Field::CodeLen))
+    }
 }
 
 /// Total image size for `count` entries, or `None` on overflow.
@@ -167,18 +201,15 @@ impl Header {
             return Err(TableError::BadField(Field::DescriptorDim));
         }
         let code_len = read_u32(bytes, offset::CODE_LEN) as usize;
-        if code_len != codec.code_len(descriptor_dim) {
-            return Err(TableError::BadField(Field::CodeLen));
-        }
+        check_code_len(codec, descriptor_dim, code_len)?;
         let stride = read_u32(bytes, offset::ENTRY_STRIDE) as usize;
         if stride != entry_stride(code_len) {
             return Err(TableError::BadField(Field::EntryStride));
         }
-        let params_len = read_u32(bytes, offset::PARAMS_LEN) as usize;
-        let expected_params = match codec {
-            Codec::Int8 => 0,
-        };
-        if params_len != expected_params {
+        let params_len_field = read_u32(bytes, offset::PARAMS_LEN) as usize;
+        let expected_params =
+            params_len(codec, descriptor_dim, code_len).ok_or(TableError::SizeOverflow)?;
+        if params_len_field != expected_params {
             return Err(TableError::BadField(Field::CodecParams));
         }
         let reference = GeoPoint::from_e7(
@@ -200,7 +231,7 @@ impl Header {
             code_len,
             stride,
             count,
-            params_len,
+            params_len: params_len_field,
         })
     }
 
@@ -260,10 +291,14 @@ fn encode_entry(e: &EntryRef<'_>, rec: &mut [u8]) {
 /// Serialises a table into `out`; returns the number of bytes written.
 ///
 /// The one writer behind both `RamTable::write_to` and the std `TableBuilder`.
-/// Every entry's code must be `codec.code_len(descriptor_dim)` long.
+/// Every entry's code must be `code_len` long; `params` is the codec-parameter section
+/// (empty for Int8), checked as the reader checks it, so the writer never produces an
+/// image the reader rejects.
 pub(crate) fn write_image<'a>(
     meta: &TableMeta,
     descriptor_dim: usize,
+    code_len: usize,
+    params: &[u8],
     entries: impl ExactSizeIterator<Item = EntryRef<'a>>,
     out: &mut [u8],
 ) -> Result<usize, TableError> {
@@ -274,9 +309,19 @@ pub(crate) fn write_image<'a>(
     if count > u32::MAX as usize {
         return Err(TableError::SizeOverflow);
     }
-    let code_len = meta.codec.code_len(descriptor_dim);
+    if descriptor_dim == 0 || descriptor_dim > MAX_DIM {
+        return Err(TableError::BadField(Field::DescriptorDim));
+    }
+    check_code_len(meta.codec, descriptor_dim, code_len)?;
+    let plen = params_len(meta.codec, descriptor_dim, code_len).ok_or(TableError::SizeOverflow)?;
+    if params.len() != plen {
+        return Err(TableError::BadField(Field::CodecParams));
+    }
+    if meta.codec == Codec::PcaInt8 {
+        super::Projection::new(params, descriptor_dim, code_len)?;
+    }
     let stride = entry_stride(code_len);
-    let total = image_len(0, stride, count).ok_or(TableError::SizeOverflow)?;
+    let total = image_len(plen, stride, count).ok_or(TableError::SizeOverflow)?;
     if out.len() < total {
         return Err(TableError::Capacity {
             capacity: out.len(),
@@ -288,9 +333,11 @@ pub(crate) fn write_image<'a>(
         code_len,
         stride,
         count,
-        params_len: 0,
+        params_len: plen,
     };
     header.encode(out);
+    out[HEADER_LEN..HEADER_LEN + plen].copy_from_slice(params);
+    let first = HEADER_LEN + plen;
     for (i, e) in entries.take(count).enumerate() {
         if e.codes.len() != code_len {
             return Err(TableError::DimensionMismatch {
@@ -301,7 +348,7 @@ pub(crate) fn write_image<'a>(
         if !e.scale.is_finite() || e.scale < 0.0 {
             return Err(TableError::BadEntry { index: i as u32 });
         }
-        let at = HEADER_LEN + i * stride;
+        let at = first + i * stride;
         encode_entry(&e, &mut out[at..at + stride]);
     }
     let body = total - CRC_LEN;

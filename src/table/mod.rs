@@ -7,10 +7,25 @@
 //!
 //! All three are searched through the [`Gallery`] trait. The byte layout is specified in
 //! `FORMAT.md` at the repository root; [`format`](mod@format) holds its constants.
+//!
+//! ## Codecs
+//! - [`Codec::Int8`] stores each tile's L2-normalised descriptor as int8: for CEUSP that is
+//!   2560 bytes of code per tile (+16 bytes of record), which fills a board's flash after a
+//!   few hundred tiles.
+//! - [`Codec::PcaInt8`] first applies a learned linear projection (PCA of the normalised
+//!   satellite descriptors, stored int8 in the table's codec-parameter section and read
+//!   zero-copy through [`Projection`]) down to `K` dimensions, then quantizes those as
+//!   Int8 does: with `K = 64` a tile costs 64 bytes of code, 40× less, for a fixed cost
+//!   of `8·K + K·D` bytes of parameters (≈ 164 KB for 2560 → 64). Queries go through the
+//!   same projection ([`crate::search::prepare_query`]). `PcaParams::fit` (feature
+//!   `std`) learns the projection on the host.
 
 #[cfg(feature = "std")]
 mod builder;
 pub mod format;
+#[cfg(feature = "std")]
+mod pca;
+mod projection;
 mod ram;
 mod view;
 
@@ -21,6 +36,10 @@ use crate::geo::{GeoError, GeoPoint};
 
 #[cfg(feature = "std")]
 pub use builder::TableBuilder;
+#[cfg(feature = "std")]
+pub use pca::PcaParams;
+pub(crate) use projection::encode as projection_encode;
+pub use projection::Projection;
 pub use ram::RamTable;
 pub use view::TableView;
 
@@ -30,8 +49,12 @@ pub use view::TableView;
 #[non_exhaustive]
 pub enum Codec {
     /// The L2-normalised descriptor as int8 with a per-entry `f32` scale
-    /// (see [`crate::descriptor`]): `code_len == descriptor_dim`.
+    /// (see [`crate::descriptor`]): `code_len == descriptor_dim`, no codec parameters.
     Int8,
+    /// A learned int8 projection to `code_len` (K ≤ `descriptor_dim`) dimensions, then the
+    /// Int8 quantization of the normalised projected vector. The projection is stored in
+    /// the codec-parameter section ([`Projection`]).
+    PcaInt8,
 }
 
 impl Codec {
@@ -39,6 +62,7 @@ impl Codec {
     pub const fn id(self) -> u8 {
         match self {
             Codec::Int8 => 1,
+            Codec::PcaInt8 => 2,
         }
     }
 
@@ -46,14 +70,18 @@ impl Codec {
     pub const fn from_id(id: u8) -> Option<Self> {
         match id {
             1 => Some(Codec::Int8),
+            2 => Some(Codec::PcaInt8),
             _ => None,
         }
     }
 
-    /// Bytes of code per entry for a descriptor of `dim` components.
-    pub const fn code_len(self, dim: usize) -> usize {
+    /// Bytes of code per entry for a descriptor of `dim` components, where the codec
+    /// fixes it; `None` where it is a free parameter stored in the header
+    /// ([`Codec::PcaInt8`]: the projected dimension, `1 ≤ code_len ≤ dim`).
+    pub const fn code_len(self, dim: usize) -> Option<usize> {
         match self {
-            Codec::Int8 => dim,
+            Codec::Int8 => Some(dim),
+            Codec::PcaInt8 => None,
         }
     }
 }
@@ -111,6 +139,11 @@ pub trait Gallery {
     fn len(&self) -> usize;
     /// Entry `index`, or `None` past the end.
     fn entry(&self, index: usize) -> Option<EntryRef<'_>>;
+    /// The projection a descriptor goes through before quantization, for codecs that
+    /// have one ([`Codec::PcaInt8`]); `None` for [`Codec::Int8`].
+    fn projection(&self) -> Option<Projection<'_>> {
+        None
+    }
     /// Whether the table has no entries.
     fn is_empty(&self) -> bool {
         self.len() == 0
@@ -177,6 +210,26 @@ pub enum TableError {
         /// Index of the first bad entry.
         index: u32,
     },
+    /// A codec parameter is invalid: a projection row's scale is negative or not finite,
+    /// or its offset is not finite.
+    BadCodecParam {
+        /// Index of the first bad projection row.
+        row: u32,
+    },
+    /// A projection's output dimension is 0 or larger than its input dimension.
+    BadOutputDim {
+        /// The output dimension asked for.
+        output_dim: usize,
+        /// The input (descriptor) dimension.
+        input_dim: usize,
+    },
+    /// Too few descriptors to fit a projection.
+    TooFewSamples {
+        /// Descriptors needed.
+        needed: usize,
+        /// Descriptors given.
+        found: usize,
+    },
     /// The table has no entries (a flash image must hold at least one tile).
     Empty,
     /// A descriptor's dimension differs from the table's.
@@ -228,6 +281,21 @@ impl fmt::Display for TableError {
                 "table CRC mismatch: stored {stored:#010x}, computed {computed:#010x}"
             ),
             BadEntry { index } => write!(f, "table entry {index} has an invalid position or scale"),
+            BadCodecParam { row } => write!(
+                f,
+                "projection row {row} has an invalid scale or offset in the codec parameters"
+            ),
+            BadOutputDim {
+                output_dim,
+                input_dim,
+            } => write!(
+                f,
+                "projection output dimension {output_dim} is outside 1..={input_dim}"
+            ),
+            TooFewSamples { needed, found } => write!(
+                f,
+                "{found} descriptors are too few to fit a projection (need {needed})"
+            ),
             Empty => f.write_str("table has no entries"),
             DimensionMismatch { expected, found } => write!(
                 f,
@@ -256,11 +324,16 @@ impl crate::Error for TableError {
             | SizeOverflow
             | CrcMismatch { .. }
             | BadEntry { .. }
+            | BadCodecParam { .. }
             | Empty => ErrorKind::Corrupt,
             UnsupportedVersion(_) | UnsupportedCodec(_) => ErrorKind::Unsupported,
             DimensionMismatch { .. } => ErrorKind::DimensionMismatch,
             Descriptor(e) => crate::Error::kind(e),
-            Geo(_) | DuplicateTile(_) | UnknownTile(_) => ErrorKind::InvalidInput,
+            Geo(_)
+            | DuplicateTile(_)
+            | UnknownTile(_)
+            | BadOutputDim { .. }
+            | TooFewSamples { .. } => ErrorKind::InvalidInput,
             Capacity { .. } => ErrorKind::Capacity,
         }
     }
@@ -282,3 +355,6 @@ impl From<GeoError> for TableError {
         TableError::Geo(e)
     }
 }
+
+#[cfg(all(test, feature = "std"))]
+mod pca_tests;

@@ -37,8 +37,15 @@ impl<const N: usize, const D: usize> RamTable<N, D> {
     }
 
     /// Copies a flash table into RAM (e.g. to patch a few tiles on the device).
+    ///
+    /// Only Int8 tables: a [`Codec::PcaInt8`] table gives
+    /// `TableError::UnsupportedCodec(2)` (its codes need the projection, which a
+    /// `RamTable` does not hold).
     pub fn from_view(view: &TableView<'_>) -> Result<Self, TableError> {
-        if view.descriptor_dim() != D || view.meta().codec != Codec::Int8 {
+        if view.meta().codec != Codec::Int8 {
+            return Err(TableError::UnsupportedCodec(view.meta().codec.id()));
+        }
+        if view.descriptor_dim() != D {
             return Err(TableError::DimensionMismatch {
                 expected: D,
                 found: view.descriptor_dim(),
@@ -135,7 +142,14 @@ impl<const N: usize, const D: usize> RamTable<N, D> {
 
     /// Serialises the table as a flash image into `out`; returns the bytes written.
     pub fn write_to(&self, out: &mut [u8]) -> Result<usize, TableError> {
-        format::write_image(&self.meta, D, self.slots.iter().map(Self::entry_ref), out)
+        format::write_image(
+            &self.meta,
+            D,
+            D,
+            &[],
+            self.slots.iter().map(Self::entry_ref),
+            out,
+        )
     }
 
     fn slot(tile_id: u32, position: GeoPoint, descriptor: &[f32]) -> Result<Slot<D>, TableError> {

@@ -1,16 +1,18 @@
 //! Zero-copy reader of a flash table image.
 
 use super::format::{self, Header};
-use super::{EntryRef, Gallery, TableError, TableMeta};
+use super::{Codec, EntryRef, Gallery, Projection, TableError, TableMeta};
 
 /// A validated table image, borrowed from flash (or any byte slice).
 ///
 /// [`TableView::parse`] checks everything once — header consistency, exact length,
-/// CRC-32, every entry's position and scale — so that searching it later can not fail
-/// or panic. Parsing touches every byte (for the CRC) but copies none.
+/// CRC-32, the codec parameters, every entry's position and scale — so that searching
+/// it later can not fail or panic. Parsing touches every byte (for the CRC) but copies
+/// none.
 #[derive(Clone, Copy, Debug)]
 pub struct TableView<'a> {
     header: Header,
+    params: &'a [u8],
     entries: &'a [u8],
 }
 
@@ -42,8 +44,13 @@ impl<'a> TableView<'a> {
             return Err(TableError::Empty);
         }
         let start = format::HEADER_LEN + header.params_len;
+        let params = &bytes[format::HEADER_LEN..start];
+        if header.meta.codec == Codec::PcaInt8 {
+            Projection::new(params, header.descriptor_dim, header.code_len)?;
+        }
         let view = TableView {
             header,
+            params,
             entries: &bytes[start..body],
         };
         for i in 0..header.count {
@@ -90,6 +97,24 @@ impl<'a> TableView<'a> {
         format::decode_entry(self.record(i)?, self.header.code_len)
     }
 
+    /// The codec-parameter section (empty for Int8).
+    pub fn codec_params(&self) -> &'a [u8] {
+        self.params
+    }
+
+    /// The projection of a PcaInt8 table (`None` for Int8), borrowed from the image.
+    pub fn projection(&self) -> Option<Projection<'a>> {
+        match self.header.meta.codec {
+            // Validated by `parse`.
+            Codec::PcaInt8 => Some(Projection::from_validated(
+                self.params,
+                self.header.descriptor_dim,
+                self.header.code_len,
+            )),
+            Codec::Int8 => None,
+        }
+    }
+
     /// Bytes of the whole image.
     pub fn image_len(&self) -> usize {
         format::HEADER_LEN + self.header.params_len + self.entries.len() + format::CRC_LEN
@@ -111,5 +136,8 @@ impl Gallery for TableView<'_> {
     }
     fn entry(&self, index: usize) -> Option<EntryRef<'_>> {
         self.entry_a(index)
+    }
+    fn projection(&self) -> Option<Projection<'_>> {
+        TableView::projection(self)
     }
 }
