@@ -67,13 +67,14 @@ cargo test --workspace --release --all-features
 
 step "tests in debug (overflow checks on): the core's unit tests and the bad-input suites"
 # Same feature set as host-tests' dependency, so both share one debug build of the deps.
-cargo test -p ceusp-edge --lib --features sim,tract
+cargo test -p ceusp-edge --lib --features sim,tract,eval
 cargo test -p host-tests --test robustness --test table_format
 
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
 bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"
 
-step "main job smoke run: the quickstart example"
+step "main job: ceusp demo (sim area -> table with the bundled int8 model -> fixes), and the quickstart example"
+cargo run --release -p ceusp-edge --all-features --bin ceusp -- demo --out "$CARGO_TARGET_DIR/ceusp-demo"
 cargo run --release -p host-tests --example quickstart
 
 if [ "$FUZZ_SECONDS" -gt 0 ]; then

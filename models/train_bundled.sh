@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The bundled edge model, end to end: train (cpu preset) -> export f32 ONNX ->
-# int8 PTQ -> evaluate both with onnxruntime -> model cards.
+# int8 PTQ -> the quantization report with the Rust pipeline (ceusp report) -> model cards.
 #
 #   bash models/train_bundled.sh DATA [EPOCHS]
 #
@@ -44,15 +44,19 @@ step "$py" -m ceusp.train --data "$data" --out "$run" --preset cpu --epochs "$ep
 step "$py" -m ceusp.export --checkpoint "$run/model.pt" --out "$dest/${name}_f32.onnx"
 step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --out "$dest/${name}_int8.onnx" \
     --report "$dest/${name}_int8.quant.json"
-for precision in f32 int8; do
-    step "$py" -m ceusp.evaluate --data "$data" --onnx "$dest/${name}_${precision}.onnx" --cache-dir "$run/cache" \
-        --out "$dest/${name}_${precision}.metrics.json"
-done
+# Test-split metrics through the shipped path: the Rust pipeline (tract, the core's
+# metrics), both models, exact and table codecs, in one run. (onnxruntime's int8 CPU
+# kernels make a Python evaluation of the int8 model take ~30 min here.)
+root="$(cd "$here/.." && pwd)"
+step cargo run --release --manifest-path "$root/Cargo.toml" --features cli --bin ceusp -- report \
+    --dataset "$data" --model "$dest/${name}_f32.onnx" --model-int8 "$dest/${name}_int8.onnx" \
+    --out "$dest/report"
 
 card_args=()
 for c in "${commands[@]}"; do card_args+=(--command "$c"); done
 "$py" -m ceusp.card --model "$dest/${name}_f32.onnx" --run "$run" \
-    --metrics "$dest/${name}_f32.metrics.json" "${card_args[@]}"
+    --rust-eval "$dest/report/eval.json" --config "f32 model · f32 descriptors" "${card_args[@]}"
 "$py" -m ceusp.card --model "$dest/${name}_int8.onnx" --run "$run" \
-    --metrics "$dest/${name}_int8.metrics.json" --quant-report "$dest/${name}_int8.quant.json" "${card_args[@]}"
+    --rust-eval "$dest/report/eval.json" --config "int8 model · f32 descriptors" \
+    --quant-report "$dest/${name}_int8.quant.json" "${card_args[@]}"
 echo "artifacts in $dest" >&2

@@ -38,6 +38,8 @@
 //!   DenseUAV / University-1652 dataset readers.
 //! - `tract`: the ONNX encoder (tract-onnx) and the image preprocessing of the model's
 //!   input contract.
+//! - `eval`: pipeline accuracy on a labelled split (encode, rank exactly or through a
+//!   table of any codec, score), used by `ceusp eval` / `ceusp report` and the host tests.
 //! - `cli`: the `ceusp` command-line tool.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
@@ -56,6 +58,8 @@ pub mod descriptor;
 #[cfg(feature = "tract")]
 pub mod encoder;
 mod error;
+#[cfg(feature = "eval")]
+pub mod eval;
 pub mod geo;
 pub mod localize;
 pub mod metrics;

@@ -1,22 +1,76 @@
-//! The fixture the firmware is built and tested with: a 2560-d table over a small area
-//! and a recorded session of query frames — good ones, windowed ones, a wrong-dimension
-//! one, and malformed frames. The `firmware-fixture` binary writes the table for the
-//! firmware build; the QEMU test regenerates the same session from the same seed.
+//! The fixture the firmware is built and tested with: a real table and real queries.
+//!
+//! `firmware-fixture` generates a small sim area (the bundled model's world, seed 1),
+//! encodes its satellite tiles and drone frames with the bundled int8 model, and writes
+//! the table exactly as `ceusp build-table` does (`eval::encode_items` +
+//! `eval::build_table`, codec int8) plus the drone frames' query codes (`queries.bin`).
+//! [`session`] turns those into the frames the host sends: good queries, windowed ones,
+//! a window outside the area, a wrong-dimension one, and malformed frames.
 
-use ceusp_edge::descriptor::{QueryCode, CEUSP_DIM};
+use std::path::Path;
+
+use ceusp_edge::descriptor::{Query, QueryCode, CEUSP_DIM};
 use ceusp_edge::geo::{GeoPoint, LocalFrame, LocalPoint};
 use ceusp_edge::protocol;
 use ceusp_edge::search::GeoWindow;
-use ceusp_edge::table::{TableBuilder, TableMeta};
 
-use crate::synth::{DescriptorField, SplitMix};
+use crate::synth::SplitMix;
 
-/// Seed of the whole fixture.
+/// Seed of the session's windows and damaged frames.
 pub const SEED: u64 = 0xF1_8877;
-/// Tiles per side of the square gallery grid (25 m spacing).
-pub const GRID: usize = 16;
 /// Query frames in the session.
 pub const QUERIES: usize = 48;
+/// Sim area of the fixture: training and test locations (6 tiles each in the gallery).
+pub const AREA_LOCATIONS: (usize, usize) = (10, 30);
+
+/// One drone frame's query code and where it was taken.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedQuery {
+    /// The int8 code of the frame's descriptor.
+    pub code: QueryCode<CEUSP_DIM>,
+    /// The true position.
+    pub truth: GeoPoint,
+}
+
+const RECORD_LEN: usize = 4 + CEUSP_DIM + 8;
+
+/// `queries.bin`: per query `f32` scale, 2560 `i8` codes, `i32` lat·1e7, `i32` lon·1e7 (LE).
+pub fn write_queries(path: &Path, queries: &[RecordedQuery]) -> std::io::Result<()> {
+    let mut out = Vec::with_capacity(queries.len() * RECORD_LEN);
+    for q in queries {
+        out.extend_from_slice(&q.code.scale().to_le_bytes());
+        out.extend(q.code.codes().iter().map(|&c| c as u8));
+        out.extend_from_slice(&q.truth.lat_e7().to_le_bytes());
+        out.extend_from_slice(&q.truth.lon_e7().to_le_bytes());
+    }
+    std::fs::write(path, out)
+}
+
+/// Reads `queries.bin` back.
+pub fn read_queries(path: &Path) -> std::io::Result<Vec<RecordedQuery>> {
+    let bytes = std::fs::read(path)?;
+    let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_owned());
+    if bytes.is_empty() || bytes.len() % RECORD_LEN != 0 {
+        return Err(bad("queries.bin: not a whole number of records"));
+    }
+    bytes
+        .chunks_exact(RECORD_LEN)
+        .map(|r| {
+            let f = |a: usize| [r[a], r[a + 1], r[a + 2], r[a + 3]];
+            let scale = f32::from_le_bytes(f(0));
+            let mut codes = [0i8; CEUSP_DIM];
+            for (c, &b) in codes.iter_mut().zip(&r[4..4 + CEUSP_DIM]) {
+                *c = b as i8;
+            }
+            let lat = i32::from_le_bytes(f(4 + CEUSP_DIM));
+            let lon = i32::from_le_bytes(f(8 + CEUSP_DIM));
+            Ok(RecordedQuery {
+                code: QueryCode::from_parts(codes, scale).map_err(|e| bad(&e.to_string()))?,
+                truth: GeoPoint::from_e7(lat, lon).map_err(|e| bad(&e.to_string()))?,
+            })
+        })
+        .collect()
+}
 
 /// One frame the host sends, and what it is.
 #[derive(Clone, Debug)]
@@ -33,60 +87,18 @@ pub enum SessionFrame {
     Malformed { frame: Vec<u8>, what: &'static str },
 }
 
-fn origin() -> GeoPoint {
-    GeoPoint::from_degrees(30.3205, 120.3611).expect("constant in range")
-}
-
-/// The gallery table image (2560-d, GRID² tiles).
-pub fn table_image() -> Vec<u8> {
-    let mut rng = SplitMix(SEED);
-    let field = DescriptorField::new(&mut rng, CEUSP_DIM, 60.0);
-    let frame = LocalFrame::new(origin());
-    let meta = TableMeta {
-        created_unix_s: 1_765_500_000,
-        ..TableMeta::new(origin())
-    };
-    let mut b = TableBuilder::new(meta, CEUSP_DIM);
-    for i in 0..GRID {
-        for j in 0..GRID {
-            let p = grid_point(i, j);
-            b.push((i * GRID + j) as u32 + 1000, frame.to_geo(p), &field.at(p))
-                .expect("valid descriptor");
-        }
-    }
-    b.build().expect("non-empty table")
-}
-
-fn grid_point(i: usize, j: usize) -> LocalPoint {
-    let half = (GRID as f64 - 1.0) * 25.0 / 2.0;
-    LocalPoint {
-        east_m: i as f64 * 25.0 - half,
-        north_m: j as f64 * 25.0 - half,
-    }
-}
-
-/// The recorded session, in sending order.
-pub fn session() -> Vec<SessionFrame> {
-    let mut rng = SplitMix(SEED);
-    let field = DescriptorField::new(&mut rng, CEUSP_DIM, 60.0);
+/// The recorded session, in sending order: the first [`QUERIES`] recorded queries
+/// (cycled if fewer), around `reference` (the table's).
+pub fn session(recorded: &[RecordedQuery], reference: GeoPoint) -> Vec<SessionFrame> {
     let mut rng = SplitMix(SEED ^ 0xABCD);
-    let frame = LocalFrame::new(origin());
-    let half = (GRID as f64 - 1.0) * 25.0 / 2.0;
+    let frame = LocalFrame::new(reference);
     let mut out = Vec::new();
     let mut scratch = vec![0u8; protocol::max_query_packet_len(CEUSP_DIM)];
     let mut buf = vec![0u8; protocol::max_frame_len(scratch.len())];
-    for q in 0..QUERIES {
-        let truth = LocalPoint {
-            east_m: (rng.uniform() * 2.0 - 1.0) * half,
-            north_m: (rng.uniform() * 2.0 - 1.0) * half,
-        };
-        let d: Vec<f32> = field
-            .at(truth)
-            .iter()
-            .map(|&x| x + 0.5 * rng.normal())
-            .collect();
-        let code = QueryCode::<CEUSP_DIM>::quantize(&d).expect("finite descriptor");
-        let (codes, scale) = (code.codes().to_vec(), code.scale());
+    for q in 0..QUERIES.min(recorded.len() * 4) {
+        let r = &recorded[q % recorded.len()];
+        let truth = frame.to_local(r.truth);
+        let (codes, scale) = (r.code.codes().to_vec(), r.code.scale());
         // Every 4th query carries a window around a point near the truth; one window
         // lies outside the area (no tile: NoMatches); one query has a 512-d code.
         let window = match q % 4 {
@@ -112,7 +124,7 @@ pub fn session() -> Vec<SessionFrame> {
             codes
         };
         let seq = q as u16;
-        let query = ceusp_edge::descriptor::Query::new(&codes, scale).expect("valid query");
+        let query = Query::new(&codes, scale).expect("valid query");
         let n = protocol::encode_query(seq, &query, window.as_ref(), &mut scratch, &mut buf)
             .expect("buffer sized");
         let frame_bytes = buf[..n].to_vec();

@@ -19,7 +19,13 @@ use ceusp_edge::localize::Localizer;
 use ceusp_edge::protocol::{self, FixReport, FixStatus, FrameDecoder, Message, WireFix};
 use ceusp_edge::search::{top_k, SearchError, TopK};
 use ceusp_edge::table::TableView;
-use host_tests::firmware::{session, SessionFrame};
+use host_tests::firmware::{read_queries, session, RecordedQuery, SessionFrame};
+
+/// The recorded drone-frame queries written next to the table by `firmware-fixture`.
+fn recorded(table_path: &Path) -> Vec<RecordedQuery> {
+    let p = table_path.with_file_name("queries.bin");
+    read_queries(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
 
 fn env_path(name: &str) -> Option<PathBuf> {
     std::env::var_os(name)
@@ -213,11 +219,12 @@ fn firmware_fixes_equal_host_fixes_bit_for_bit() {
     };
     let image = std::fs::read(&table_path).unwrap();
     let table = TableView::parse(&image).unwrap();
+    let reference = ceusp_edge::table::Gallery::meta(&table).reference;
     let log = std::env::temp_dir().join("ceusp-fw-good.defmt");
     let mut qemu = Qemu::boot(&elf, &log);
     let (mut answered, mut malformed, mut statuses) = (0, 0u32, std::collections::BTreeMap::new());
     let mut full_table_seqs = Vec::new();
-    for f in session() {
+    for f in session(&recorded(&table_path), reference) {
         match f {
             SessionFrame::Malformed { frame, what } => {
                 qemu.send(&frame);
@@ -341,10 +348,17 @@ fn table_len(t: &TableView<'_>) -> usize {
 
 #[test]
 fn firmware_with_corrupt_table_refuses_to_localize() {
-    let Some((_, elf, _)) = inputs() else { return };
+    let Some((_, elf, table_path)) = inputs() else {
+        return;
+    };
+    let image = std::fs::read(&table_path).unwrap();
+    let reference = ceusp_edge::table::Gallery::meta(&TableView::parse(&image).unwrap()).reference;
     let log = std::env::temp_dir().join("ceusp-fw-corrupt.defmt");
     let mut qemu = Qemu::boot(&elf, &log);
-    for f in session().into_iter().take(6) {
+    for f in session(&recorded(&table_path), reference)
+        .into_iter()
+        .take(6)
+    {
         if let SessionFrame::Query { seq, frame, .. } = f {
             qemu.send(&frame);
             let Message::Fix { seq: got, report } = qemu.receive() else {

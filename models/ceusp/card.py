@@ -135,17 +135,46 @@ def markdown(card: dict) -> str:
     return "\n".join(lines)
 
 
+def from_rust_eval(run: dict, config: str) -> dict:
+    """The metrics of one configuration of `ceusp eval --json` (the Rust pipeline: tract
+    encoder, the core's metrics), in the card's layout."""
+    for c in run["configs"]:
+        if c["name"] == config:
+            pairs = lambda rows: {str(k if isinstance(k, int) else int(k)): v for k, v in rows}  # noqa: E731
+            return {
+                "source": f"ceusp eval --json, configuration '{config}' (tract)",
+                "dataset": run["dataset"],
+                "queries": c["queries"],
+                "gallery": c["gallery"],
+                "recall": pairs(c["recall"]),
+                "recall_top1pct": c["recall_top1pct"],
+                "ap": c["ap"],
+                "sdm": pairs(c["sdm"]),
+                "ma": pairs(c["ma"]),
+                "top1_error_m": {"mean": c["mean_error_m"], "median": c["median_error_m"], "p95": c["p95_error_m"]},
+                "per_height": c["per_height"],
+            }
+    raise SystemExit(f"no configuration {config!r} in the eval JSON (have: {[c['name'] for c in run['configs']]})")
+
+
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", required=True, type=Path)
     parser.add_argument("--run", required=True, type=Path, help="training run directory (config.json, metrics.jsonl)")
     parser.add_argument("--metrics", type=Path, help="ceusp.evaluate JSON for this file")
+    parser.add_argument("--rust-eval", type=Path, help="`ceusp eval --json` output; with --config, the metrics come from it")
+    parser.add_argument("--config", help="configuration name in --rust-eval, e.g. 'int8 model · f32 descriptors'")
     parser.add_argument("--quant-report", type=Path, help="ceusp.quantize report (int8 artifacts)")
     parser.add_argument("--command", action="append", default=[], help="a command that produced it (repeatable)")
     parser.add_argument("--out", type=Path, help="default: MODEL with .card.json")
     args = parser.parse_args(argv)
     load = lambda p: json.loads(p.read_text()) if p else None  # noqa: E731
-    card = build_card(args.model, args.run, load(args.metrics), load(args.quant_report), args.command)
+    metrics = load(args.metrics)
+    if args.rust_eval:
+        if not args.config:
+            parser.error("--rust-eval needs --config")
+        metrics = from_rust_eval(load(args.rust_eval), args.config)
+    card = build_card(args.model, args.run, metrics, load(args.quant_report), args.command)
     out = args.out or args.model.with_suffix(".card.json")
     out.write_text(json.dumps(card, indent=2) + "\n")
     out.with_suffix("").with_suffix(".md").write_text(markdown(card))

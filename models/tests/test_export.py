@@ -74,3 +74,24 @@ def test_evaluate_cli_and_card(tiny_dataset, run, f32, tmp_path) -> None:
     assert c["input"]["shape"] == ["N", 3, 64, 64] and c["input"]["normalisation"]["in_graph"]
     assert c["training"]["seed"] == 0 and c["training"]["epochs_done"] == 1
     assert "R@1" in (tmp_path / "f32.md").read_text()
+
+
+def test_card_takes_metrics_from_the_rust_eval() -> None:
+    from ceusp.card import from_rust_eval
+
+    run = {
+        "dataset": "d",
+        "configs": [
+            {"name": "f32 model · f32 descriptors", "queries": 3, "gallery": 9,
+             "recall": [[1, 0.5], [5, 0.75], [10, 1.0]], "recall_top1pct": 0.5, "ap": 0.4,
+             "sdm": [[1, 0.6], [3, 0.5], [5, 0.4], [10, 0.3]], "ma": [[5.0, 0.5], [10.0, 0.5]],
+             "mean_error_m": 10.0, "median_error_m": 0.0, "p95_error_m": 30.0, "per_height": []},
+        ],
+    }
+    m = from_rust_eval(run, "f32 model · f32 descriptors")
+    assert m["recall"] == {"1": 0.5, "5": 0.75, "10": 1.0}
+    assert m["sdm"]["3"] == 0.5 and m["ma"]["10"] == 0.5 and m["ap"] == 0.4
+    import pytest
+
+    with pytest.raises(SystemExit):
+        from_rust_eval(run, "no such configuration")

@@ -1,8 +1,14 @@
 //! Subcommands of the `ceusp` tool.
 
 pub mod baseline;
+pub mod common;
+pub mod demo;
+pub mod eval;
+pub mod locate;
 pub mod progress;
+pub mod report;
 pub mod sim;
+pub mod table;
 
 use clap::{Parser, Subcommand};
 
@@ -20,6 +26,16 @@ pub struct Cli {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The whole path on a small sim area with the bundled int8 model: table, fixes, scores.
+    Demo(demo::DemoArgs),
+    /// Encode a satellite gallery and write the flash table.
+    BuildTable(table::BuildTableArgs),
+    /// Localize drone frames against a table.
+    Locate(locate::LocateArgs),
+    /// Float vs int8 (model and table codes) side by side on a labelled split.
+    Eval(eval::EvalArgs),
+    /// The quantization accuracy report: markdown + SVG plots, shift robustness.
+    Report(report::ReportArgs),
     /// Generate a synthetic DenseUAV-layout dataset (or, with `flight`, a drone flight).
     Sim(sim::SimArgs),
     /// Evaluate non-learned baseline descriptors on a DenseUAV-layout dataset.
@@ -29,6 +45,11 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
+        Command::Demo(a) => demo::run(a),
+        Command::BuildTable(a) => table::run(a),
+        Command::Locate(a) => locate::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Report(a) => report::run(a),
         Command::Sim(a) => sim::run(a),
         Command::Baseline(a) => baseline::run(a),
     }

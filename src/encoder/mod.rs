@@ -46,6 +46,40 @@ impl InputContract {
     }
 }
 
+impl InputContract {
+    /// The contract a model file declares: its input's square side (`N×3×S×S`), a
+    /// 2560-d CEUSP output and a batch plan of 8. Fails with
+    /// [`EncoderError::InputShape`] when the side is not declared as a number.
+    pub fn from_onnx(path: &Path) -> Result<Self, EncoderError> {
+        if !path.is_file() {
+            return Err(EncoderError::MissingFile(path.to_path_buf()));
+        }
+        let model_err = |e: TractError| EncoderError::Model {
+            path: path.to_path_buf(),
+            message: chain(e),
+        };
+        let model = tract_onnx::onnx().model_for_path(path).map_err(model_err)?;
+        let fact = model.input_fact(0).map_err(model_err)?.clone();
+        let dims: Vec<Option<i64>> = fact
+            .shape
+            .dims()
+            .map(|d| match d {
+                GenericFactoid::Only(dim) => dim.to_i64().ok(),
+                GenericFactoid::Any => None,
+            })
+            .collect();
+        match dims.as_slice() {
+            [_, Some(3), Some(h), Some(w)] if h == w && *h > 0 && *h <= 4096 => {
+                Ok(InputContract::new(*h as u32))
+            }
+            _ => Err(EncoderError::InputShape {
+                expected: "N×3×S×S f32 with a declared S".into(),
+                found: format!("{fact:?}"),
+            }),
+        }
+    }
+}
+
 /// Why the encoder could not load or run.
 #[derive(Debug)]
 #[non_exhaustive]
@@ -216,7 +250,12 @@ impl Encoder {
             path: path.to_path_buf(),
             message: chain(e),
         };
-        let mut model = tract_onnx::onnx().model_for_path(path).map_err(model_err)?;
+        // Shape annotations of intermediate values (written by onnxruntime's quantization
+        // pre-processing with a symbolic batch) would clash with the fixed batch set below.
+        let mut model = tract_onnx::onnx()
+            .with_ignore_value_info(true)
+            .model_for_path(path)
+            .map_err(model_err)?;
         let s = c.size as usize;
         let expected = format!("N×3×{s}×{s} f32");
         let declared = model.input_fact(0).map_err(model_err)?.clone();

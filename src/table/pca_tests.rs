@@ -26,14 +26,11 @@ impl Rng {
     }
 }
 
+/// Samples (f32), basis, centre, coefficients.
+type Clustered = (Vec<Vec<f32>>, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>);
+
 /// `n` vectors of `d` components near a `rank`-dimensional affine subspace.
-fn clustered(
-    n: usize,
-    d: usize,
-    rank: usize,
-    noise: f64,
-    seed: u64,
-) -> (Vec<Vec<f32>>, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>) {
+fn clustered(n: usize, d: usize, rank: usize, noise: f64, seed: u64) -> Clustered {
     let mut rng = Rng(seed);
     let basis: Vec<Vec<f64>> = (0..rank)
         .map(|_| (0..d).map(|_| rng.gauss()).collect())

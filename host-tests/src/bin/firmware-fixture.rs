@@ -1,24 +1,68 @@
-//! Writes the firmware's table fixture: `OUT/table.bin` and a corrupt copy
-//! `OUT/table-corrupt.bin` (one code bit flipped: the CRC check must catch it).
+//! Writes the firmware's fixture into OUT: `table.bin` (a sim area's satellite tiles
+//! encoded by the bundled int8 model, written as `ceusp build-table` writes it),
+//! `table-corrupt.bin` (one code bit flipped: the CRC check must catch it), and
+//! `queries.bin` (the area's drone frames as query codes, with their true positions).
 //!
-//! `cargo run -p host-tests --bin firmware-fixture -- OUT`
+//! `cargo run --release -p host-tests --bin firmware-fixture -- OUT [MODEL]`
 
-fn main() -> std::io::Result<()> {
-    let out = std::path::PathBuf::from(
-        std::env::args()
-            .nth(1)
+use std::path::{Path, PathBuf};
+
+use ceusp_edge::descriptor::{QueryCode, CEUSP_DIM};
+use ceusp_edge::encoder::{Encoder, InputContract};
+use ceusp_edge::eval::{self, Split, TableCodec};
+use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+use host_tests::firmware::{write_queries, RecordedQuery, AREA_LOCATIONS};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let out = PathBuf::from(
+        args.next()
             .unwrap_or_else(|| "target/firmware-fixture".into()),
     );
+    let model = args.next().map(PathBuf::from).unwrap_or_else(|| {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/bundled/ceusp_edge_int8.onnx")
+    });
     std::fs::create_dir_all(&out)?;
-    let image = host_tests::firmware::table_image();
+    let area = out.join("sim-area");
+    let mut spec = DatasetSpec::preset(Preset::Default, 1);
+    (spec.train, spec.test) = AREA_LOCATIONS;
+    if !area.join("Dense_GPS_ALL.txt").is_file() {
+        generate_dataset(&spec, &area, &|_, _| {})?;
+    }
+    let split = Split::denseuav(&area)?;
+    let encoder = Encoder::load(&model, InputContract::from_onnx(&model)?)?;
+    let g = eval::encode_items(&encoder, &split.gallery, None, &|_| {})?;
+    let sha = sha256(&model)?;
+    let image = eval::build_table(&split.gallery, &g, TableCodec::Int8, sha)?;
     std::fs::write(out.join("table.bin"), &image)?;
     let mut corrupt = image.clone();
     corrupt[ceusp_edge::table::format::HEADER_LEN + 100] ^= 0x01;
     std::fs::write(out.join("table-corrupt.bin"), &corrupt)?;
+    let q = eval::encode_items(&encoder, &split.queries, None, &|_| {})?;
+    let recorded = q
+        .iter()
+        .zip(&split.queries)
+        .map(|(d, it)| {
+            Ok(RecordedQuery {
+                code: QueryCode::<CEUSP_DIM>::quantize(d)?,
+                truth: it.position,
+            })
+        })
+        .collect::<Result<Vec<_>, ceusp_edge::descriptor::DescriptorError>>()?;
+    write_queries(&out.join("queries.bin"), &recorded)?;
     println!(
-        "wrote {} ({} bytes) and table-corrupt.bin",
+        "wrote {} ({} tiles, {} bytes), table-corrupt.bin and queries.bin ({} frames) from {}",
         out.join("table.bin").display(),
-        image.len()
+        split.gallery.len(),
+        image.len(),
+        recorded.len(),
+        model.display()
     );
     Ok(())
+}
+
+/// SHA-256 of the model file, recorded in the table header.
+fn sha256(path: &Path) -> std::io::Result<[u8; 32]> {
+    use sha2::Digest;
+    Ok(sha2::Sha256::digest(std::fs::read(path)?).into())
 }

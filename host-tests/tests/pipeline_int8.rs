@@ -1,0 +1,182 @@
+//! The bundled models end to end on a sim split generated at test time: the int8 model
+//! with the int8 table must stay within 1.0 point of the float reference on R@1 and
+//! SDM@1; the compact codec's cost is measured and bounded; the table round-trips
+//! through the flash format; bad inputs give typed errors.
+//!
+//! `cargo test --release -p host-tests --test pipeline_int8 -- --nocapture` prints the gaps.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use ceusp_edge::encoder::{Encoder, EncoderError, InputContract};
+use ceusp_edge::eval::{self, Split, TableCodec};
+use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+use ceusp_edge::table::{Gallery, TableError, TableView};
+use ceusp_edge::{Error, ErrorKind};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn model(precision: &str) -> PathBuf {
+    let p = repo().join(format!("models/bundled/ceusp_edge_{precision}.onnx"));
+    assert!(
+        p.is_file(),
+        "{} missing: the bundled models are committed",
+        p.display()
+    );
+    p
+}
+
+/// The bundled model's world (seed 1), 240 locations: 600 queries, 1 440 tiles.
+fn split() -> &'static Split {
+    static SPLIT: OnceLock<Split> = OnceLock::new();
+    SPLIT.get_or_init(|| {
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("pipeline-int8-sim");
+        let mut spec = DatasetSpec::preset(Preset::Default, 1);
+        spec.train = 40;
+        spec.test = 200;
+        if !dir.join("Dense_GPS_ALL.txt").is_file() {
+            let _ = std::fs::remove_dir_all(&dir);
+            generate_dataset(&spec, &dir, &|_, _| {}).expect("sim split");
+        }
+        Split::denseuav(&dir).expect("split opens")
+    })
+}
+
+struct Encoded {
+    queries: Vec<Vec<f32>>,
+    gallery: Vec<Vec<f32>>,
+}
+
+fn encoded(precision: &'static str) -> &'static Encoded {
+    static F32: OnceLock<Encoded> = OnceLock::new();
+    static INT8: OnceLock<Encoded> = OnceLock::new();
+    let cell = if precision == "f32" { &F32 } else { &INT8 };
+    cell.get_or_init(|| {
+        let path = model(precision);
+        let enc = Encoder::load(&path, InputContract::from_onnx(&path).unwrap()).unwrap();
+        let s = split();
+        Encoded {
+            queries: eval::encode_items(&enc, &s.queries, None, &|_| {}).unwrap(),
+            gallery: eval::encode_items(&enc, &s.gallery, None, &|_| {}).unwrap(),
+        }
+    })
+}
+
+#[test]
+fn int8_model_and_table_stay_within_one_point_of_float() {
+    let s = split();
+    let f = encoded("f32");
+    let q = encoded("int8");
+    let reference = eval::score("f32", s, &eval::rank_exact(&f.queries, &f.gallery));
+    let table = eval::build_table(&s.gallery, &q.gallery, TableCodec::Int8, [0; 32]).unwrap();
+    let int8 = eval::score(
+        "int8+int8",
+        s,
+        &eval::rank_table(&table, &q.queries).unwrap(),
+    );
+    let model_only = eval::score("int8 model", s, &eval::rank_exact(&q.queries, &q.gallery));
+    let dr1 = 100.0 * (int8.r1() - reference.r1());
+    let dsdm = 100.0 * (int8.sdm1() - reference.sdm1());
+    println!(
+        "{} queries × {} tiles: f32 R@1 {:.2} SDM@1 {:.2}; int8 model R@1 {:.2}; int8 model + int8 table R@1 {:.2} \
+         SDM@1 {:.2} (ΔR@1 {dr1:+.2}, ΔSDM@1 {dsdm:+.2} points); top-1 agreement {:.2} %",
+        reference.queries,
+        reference.gallery,
+        100.0 * reference.r1(),
+        100.0 * reference.sdm1(),
+        100.0 * model_only.r1(),
+        100.0 * int8.r1(),
+        100.0 * int8.sdm1(),
+        100.0 * int8.top1_agreement(&reference)
+    );
+    // A trained model: far above chance (1/240 locations) and the thumbnail baseline.
+    assert!(reference.r1() > 0.3, "f32 R@1 {:.3}", reference.r1());
+    assert!(dr1.abs() <= 1.0, "int8 R@1 gap {dr1:.2} points");
+    assert!(dsdm.abs() <= 1.0, "int8 SDM@1 gap {dsdm:.2} points");
+    let cc = eval::centred_cosines(&f.queries, &q.queries);
+    let mean = cc.iter().sum::<f64>() / cc.len() as f64;
+    println!("centred cosine f32 vs int8 model, queries: mean {mean:.5}");
+    assert!(mean > 0.99, "{mean}");
+}
+
+#[test]
+fn compact_codec_cost_is_measured_and_bounded() {
+    let s = split();
+    let f = encoded("f32");
+    let reference = eval::score("f32", s, &eval::rank_exact(&f.queries, &f.gallery));
+    for dims in [32, 64, 128] {
+        let table =
+            eval::build_table(&s.gallery, &f.gallery, TableCodec::Pca { dims }, [0; 32]).unwrap();
+        let view = TableView::parse(&table).unwrap();
+        assert_eq!(view.code_len(), dims);
+        let sc = eval::score("pca", s, &eval::rank_table(&table, &f.queries).unwrap());
+        let (record, per_tile) = eval::bytes_per_tile(&table).unwrap();
+        println!(
+            "pca{dims}: {record} B/record ({per_tile:.0} B/tile with params), R@1 {:.2} ({:+.2}), SDM@1 {:.2} ({:+.2})",
+            100.0 * sc.r1(),
+            100.0 * (sc.r1() - reference.r1()),
+            100.0 * sc.sdm1(),
+            100.0 * (sc.sdm1() - reference.sdm1())
+        );
+        // The gallery here is small (1 440 tiles), so the projection is learned on few
+        // samples; the full-split numbers are in the committed report.
+        assert!(
+            sc.r1() >= reference.r1() - 0.05,
+            "pca{dims} loses more than 5 points"
+        );
+    }
+}
+
+#[test]
+fn table_round_trips_and_bad_inputs_are_typed() {
+    let s = split();
+    let q = encoded("int8");
+    let image = eval::build_table(&s.gallery, &q.gallery, TableCodec::Int8, [7; 32]).unwrap();
+    let view = TableView::parse_expecting(&image, 2560).unwrap();
+    assert_eq!(view.len(), s.gallery.len());
+    assert_eq!(view.meta().model_sha256, [7; 32]);
+    for (e, it) in view.iter().zip(&s.gallery) {
+        assert_eq!((e.tile_id, e.position), (it.tile_id, it.position));
+    }
+    // Corrupt table: one flipped bit anywhere is a CRC error, a cut is truncation.
+    let mut bad = image.clone();
+    bad[image.len() / 2] ^= 0x10;
+    assert!(matches!(
+        TableView::parse(&bad),
+        Err(TableError::CrcMismatch { .. })
+    ));
+    assert!(matches!(
+        TableView::parse(&image[..image.len() - 1]),
+        Err(TableError::Truncated { .. })
+    ));
+    assert!(matches!(
+        eval::rank_table(&bad, &q.queries[..1]),
+        Err(eval::EvalError::Table(_))
+    ));
+    // Corrupt image.
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let jpeg = std::fs::read(&s.queries[0].path).unwrap();
+    let cut = dir.join("pipeline-truncated.jpg");
+    std::fs::write(&cut, &jpeg[..jpeg.len() / 3]).unwrap();
+    let path = model("int8");
+    let enc = Encoder::load(&path, InputContract::from_onnx(&path).unwrap()).unwrap();
+    let e = enc.encode_path(&cut).unwrap_err();
+    assert!(matches!(e, EncoderError::BadImage { .. }), "{e:?}");
+    assert_eq!(e.kind(), ErrorKind::Corrupt);
+    // Wrong model for the contract: a 2560-d model declared as 128-d.
+    let wrong = InputContract {
+        descriptor_dim: 128,
+        ..InputContract::from_onnx(&path).unwrap()
+    };
+    assert!(matches!(
+        Encoder::load(&path, wrong),
+        Err(EncoderError::OutputShape { .. })
+    ));
+    // A file that is not a model.
+    let e = Encoder::load(&cut, InputContract::new(160))
+        .err()
+        .expect("not a model");
+    assert!(matches!(e, EncoderError::Model { .. }), "{e:?}");
+}
