@@ -50,7 +50,7 @@ step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --ou
 root="$(cd "$here/.." && pwd)"
 step cargo run --release --manifest-path "$root/Cargo.toml" --features cli --bin ceusp -- report \
     --dataset "$data" --model "$dest/${name}_f32.onnx" --model-int8 "$dest/${name}_int8.onnx" \
-    --out "$dest/report"
+    --codec int8 --codec pca64 --codec pcaw32 --codec pcaw64 --codec pcaw128 --shift-every 12 --out "$dest/report"
 
 card_args=()
 for c in "${commands[@]}"; do card_args+=(--command "$c"); done

@@ -106,15 +106,22 @@ fn compact_codec_cost_is_measured_and_bounded() {
     let s = split();
     let f = encoded("f32");
     let reference = eval::score("f32", s, &eval::rank_exact(&f.queries, &f.gallery));
-    for dims in [32, 64, 128] {
-        let table =
-            eval::build_table(&s.gallery, &f.gallery, TableCodec::Pca { dims }, [0; 32]).unwrap();
+    for (dims, whiten) in [
+        (32, false),
+        (64, false),
+        (128, false),
+        (32, true),
+        (64, true),
+    ] {
+        let codec = TableCodec::Pca { dims, whiten };
+        let table = eval::build_table(&s.gallery, &f.gallery, codec, [0; 32]).unwrap();
         let view = TableView::parse(&table).unwrap();
         assert_eq!(view.code_len(), dims);
         let sc = eval::score("pca", s, &eval::rank_table(&table, &f.queries).unwrap());
         let (record, per_tile) = eval::bytes_per_tile(&table).unwrap();
         println!(
-            "pca{dims}: {record} B/record ({per_tile:.0} B/tile with params), R@1 {:.2} ({:+.2}), SDM@1 {:.2} ({:+.2})",
+            "{}: {record} B/record ({per_tile:.0} B/tile with params), R@1 {:.2} ({:+.2}), SDM@1 {:.2} ({:+.2})",
+            codec.name(),
             100.0 * sc.r1(),
             100.0 * (sc.r1() - reference.r1()),
             100.0 * sc.sdm1(),

@@ -23,8 +23,8 @@ pub struct EvalArgs {
     /// The int8 encoder.
     #[arg(long, default_value = BUNDLED_INT8)]
     pub model_int8: PathBuf,
-    /// Table codecs to evaluate (repeatable): int8, pcaN.
-    #[arg(long = "codec", value_parser = TableCodec::parse, default_values = ["int8", "pca64"])]
+    /// Table codecs to evaluate (repeatable): int8, pcaN, pcawN (whitened PCA).
+    #[arg(long = "codec", value_parser = TableCodec::parse, default_values = ["int8", "pcaw64"])]
     pub codecs: Vec<TableCodec>,
     /// Keep every N-th query (1 = all).
     #[arg(long, default_value_t = 1)]

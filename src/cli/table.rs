@@ -28,7 +28,8 @@ pub struct BuildTableArgs {
     /// Output table image.
     #[arg(long)]
     pub out: PathBuf,
-    /// Code per tile: `int8` (2560 B) or `pcaN` (N bytes: PCA learned on this gallery, then int8).
+    /// Code per tile: `int8` (2560 B), `pcaN` (N bytes: PCA learned on this gallery, then int8)
+    /// or `pcawN` (the same with square-root whitening; `pcaw64` is the compact choice).
     #[arg(long, default_value = "int8", value_parser = TableCodec::parse)]
     pub codec: TableCodec,
     /// Model input side (default: read from the model).

@@ -162,28 +162,43 @@ pub enum TableCodec {
     Pca {
         /// Projected components (= bytes of code per tile).
         dims: usize,
+        /// Square-root whitening ([`PcaParams::whitened`](crate::table::PcaParams::whitened)
+        /// with power 0.5), learned on the same gallery.
+        whiten: bool,
     },
 }
+
+/// Whitening power of the `pcawN` codecs.
+pub const WHITEN_POWER: f32 = 0.5;
 
 impl TableCodec {
     /// A short name (`int8`, `pca64`).
     pub fn name(&self) -> String {
         match self {
             TableCodec::Int8 => "int8".into(),
-            TableCodec::Pca { dims } => format!("pca{dims}"),
+            TableCodec::Pca {
+                dims,
+                whiten: false,
+            } => format!("pca{dims}"),
+            TableCodec::Pca { dims, whiten: true } => format!("pcaw{dims}"),
         }
     }
 
-    /// Parses `int8` or `pcaN`.
+    /// Parses `int8`, `pcaN` or `pcawN` (whitened).
     pub fn parse(s: &str) -> Result<Self, String> {
         if s == "int8" {
             return Ok(TableCodec::Int8);
         }
-        s.strip_prefix("pca")
-            .and_then(|n| n.parse::<usize>().ok())
+        let (rest, whiten) = match s.strip_prefix("pcaw") {
+            Some(r) => (Some(r), true),
+            None => (s.strip_prefix("pca"), false),
+        };
+        rest.and_then(|n| n.parse::<usize>().ok())
             .filter(|&n| n > 0)
-            .map(|dims| TableCodec::Pca { dims })
-            .ok_or_else(|| format!("unknown codec {s:?} (expected int8 or pcaN, e.g. pca64)"))
+            .map(|dims| TableCodec::Pca { dims, whiten })
+            .ok_or_else(|| {
+                format!("unknown codec {s:?} (expected int8, pcaN or pcawN, e.g. pcaw64)")
+            })
     }
 }
 
@@ -210,9 +225,12 @@ pub fn build_table(
     let dim = descriptors[0].len();
     let mut builder = match codec {
         TableCodec::Int8 => TableBuilder::new(meta, dim),
-        TableCodec::Pca { dims } => {
+        TableCodec::Pca { dims, whiten } => {
             let samples: Vec<&[f32]> = descriptors.iter().map(Vec::as_slice).collect();
-            let params = crate::table::PcaParams::fit(&samples, dims)?;
+            let mut params = crate::table::PcaParams::fit(&samples, dims)?;
+            if whiten {
+                params = params.whitened(&samples, WHITEN_POWER)?;
+            }
             TableBuilder::with_pca(meta, params)
         }
     };
@@ -529,7 +547,17 @@ mod tests {
 
     #[test]
     fn codec_names_round_trip() {
-        for c in [TableCodec::Int8, TableCodec::Pca { dims: 64 }] {
+        for c in [
+            TableCodec::Int8,
+            TableCodec::Pca {
+                dims: 64,
+                whiten: false,
+            },
+            TableCodec::Pca {
+                dims: 32,
+                whiten: true,
+            },
+        ] {
             assert_eq!(TableCodec::parse(&c.name()), Ok(c));
         }
         assert!(TableCodec::parse("pca0").is_err());

@@ -703,3 +703,55 @@ fn pca_fixture_is_written_byte_for_byte() {
         assert_eq!(q.codes(), view.entry(i).unwrap().codes);
     }
 }
+
+#[test]
+fn whitening_equalises_component_variance() {
+    let (data, ..) = clustered(400, 24, 6, 0.2, 9);
+    let p = PcaParams::fit(&data, 6).unwrap();
+    // Power 0 keeps the projection (up to f32 rounding of the scales: exactly here).
+    assert_eq!(p.whitened(&data, 0.0).unwrap(), p);
+    let variances = |q: &PcaParams| -> Vec<f64> {
+        let proj = q.projection();
+        (0..6)
+            .map(|k| {
+                let (rs, off, w) = (
+                    proj.row_scale(k).unwrap() as f64,
+                    proj.offset(k).unwrap() as f64,
+                    proj.weights(k).unwrap(),
+                );
+                data.iter()
+                    .map(|x| {
+                        let n = x.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+                        let dot: f64 = w
+                            .iter()
+                            .zip(x)
+                            .map(|(&a, &b)| a as f64 * b as f64 / n)
+                            .sum();
+                        (rs * dot - off).powi(2)
+                    })
+                    .sum::<f64>()
+                    / data.len() as f64
+            })
+            .collect()
+    };
+    let before = variances(&p);
+    let after = variances(&p.whitened(&data, 1.0).unwrap());
+    let spread = |v: &[f64]| {
+        v.iter().cloned().fold(0.0, f64::max) / v.iter().cloned().fold(f64::INFINITY, f64::min)
+    };
+    assert!(spread(&before) > 2.0, "{before:?}");
+    for v in &after {
+        assert!((v - 1.0).abs() < 1e-3, "{after:?}");
+    }
+    assert_eq!(
+        p.whitened(&data, -1.0).unwrap_err(),
+        TableError::BadField(crate::table::Field::CodecParams)
+    );
+    assert_eq!(
+        p.whitened(&data[..1], 0.5).unwrap_err(),
+        TableError::TooFewSamples {
+            needed: 2,
+            found: 1
+        }
+    );
+}
