@@ -79,6 +79,28 @@ fn lines_chart(
     Ok(())
 }
 
+/// A metric-vs-K chart in %, its y axis from 5 points below the lowest value to 100.
+fn percent_chart(
+    path: &Path,
+    metric: &str,
+    k_range: (f64, f64),
+    series: &[(String, Vec<(f64, f64)>)],
+) -> PlotResult {
+    let lo = series
+        .iter()
+        .flat_map(|s| s.1.iter().map(|p| p.1))
+        .fold(100.0f64, f64::min);
+    lines_chart(
+        path,
+        metric,
+        "K",
+        &format!("{metric} (%)"),
+        k_range,
+        ((lo - 5.0).max(0.0), 100.0),
+        series,
+    )
+}
+
 fn histogram(path: &Path, title: &str, values: &[f64]) -> PlotResult {
     let lo = values
         .iter()
@@ -151,17 +173,10 @@ pub fn write_report(run: &EvalRun, out: &Path) -> PlotResult {
             (c.name.clone(), pts)
         })
         .collect();
-    let lo = recall
-        .iter()
-        .flat_map(|s| s.1.iter().map(|p| p.1))
-        .fold(100.0f64, f64::min);
-    lines_chart(
+    percent_chart(
         &out.join("recall_at_k.svg"),
         "Recall@K",
-        "K",
-        "Recall@K (%)",
         (1.0, 20.0),
-        ((lo - 5.0).max(0.0), 100.0),
         &recall,
     )?;
     let sdm: Vec<(String, Vec<(f64, f64)>)> = run
@@ -174,19 +189,7 @@ pub fn write_report(run: &EvalRun, out: &Path) -> PlotResult {
             )
         })
         .collect();
-    let lo = sdm
-        .iter()
-        .flat_map(|s| s.1.iter().map(|p| p.1))
-        .fold(100.0f64, f64::min);
-    lines_chart(
-        &out.join("sdm_at_k.svg"),
-        "SDM@K",
-        "K",
-        "SDM@K (%)",
-        (1.0, 10.0),
-        ((lo - 5.0).max(0.0), 100.0),
-        &sdm,
-    )?;
+    percent_chart(&out.join("sdm_at_k.svg"), "SDM@K", (1.0, 10.0), &sdm)?;
     let max_m = 200.0;
     let cdfs: Vec<(String, Vec<(f64, f64)>)> = names
         .iter()
