@@ -7,6 +7,9 @@
 //! drone frame ──encoder──▶ descriptor ──quantize──▶ query code ──search──▶ top-K ──localize──▶ Fix
 //!                          (descriptor)             (descriptor)           (search)            (localize)
 //!                                       satellite tiles ──▶ flash table (table)
+//!
+//! Fix per frame ──track──▶ Estimate, or abstain; the prediction narrows the next search
+//!                 (track)
 //! ```
 //!
 //! The core (everything re-exported at the top level) is `#![no_std]` with no allocator:
@@ -68,5 +71,6 @@ pub mod search;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod table;
+pub mod track;
 
 pub use error::{Error, ErrorKind};

@@ -82,14 +82,13 @@ fn tract_matches_onnxruntime_and_pil_pipeline() {
             .map(|(a, b)| a.abs_diff(*b))
             .max()
             .unwrap();
-        assert!(px <= 2, "{}: Rust vs PIL pixels differ by {px}", c.file);
+        // Decoding (libjpeg for JPEG, as in PIL) and the resize (PIL's fixed-point
+        // bilinear) are bit-exact ports, so the pixels are identical.
+        assert_eq!(px, 0, "{}: Rust vs PIL pixels differ by {px}", c.file);
         worst_px = worst_px.max(px);
-        // 3. End to end. The pixel differences are 8-bit rounding (PIL rounds between
-        // its two resize passes, with fixed-point weights); they cost ~2e-3 per
-        // component. The 1e-3 needs a PIL-exact resize; this bound guards the
-        // current state against regressions.
+        // 3. End to end: the model card's tolerance.
         let e2e = max_abs(&enc.encode(&img).unwrap(), &c.descriptor);
-        assert!(e2e <= 5e-3, "{}: end to end {e2e}", c.file);
+        assert!(e2e <= 1e-3, "{}: end to end {e2e}", c.file);
         worst_e2e = worst_e2e.max(e2e);
         println!("{:>12}: tract vs onnxruntime {runtime:.2e}; Rust vs PIL pixels ≤ {px}; end to end {e2e:.2e}", c.file);
         decoded.push(img);

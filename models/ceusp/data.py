@@ -6,8 +6,8 @@ Input contract (shared by training, evaluation, ONNX export and the Rust side):
   other modes through PIL ``convert("RGB")``, alpha dropped);
 * resize the *whole* image to ``size x size`` (aspect ratio not kept, no crop)
   with PIL ``Image.Resampling.BILINEAR``: a triangle filter whose support grows with the
-  downscale factor (antialiased), i.e. the Rust ``image`` crate's
-  ``FilterType::Triangle`` (``imageops::resize``), up to 8-bit rounding;
+  downscale factor (antialiased); the Rust side ports Pillow's fixed-point two-pass
+  resampling bit for bit (and decodes JPEG with libjpeg, as Pillow does);
 * scale to float32 in [0, 1] (``/ 255``), layout NCHW.  Mean/std
   normalisation happens inside the model / ONNX graph.
 
@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
 RESIZE_FILTER = Image.Resampling.BILINEAR
-RESIZE_FILTER_NAME = "PIL Image.Resampling.BILINEAR (antialiased triangle) == image::imageops::FilterType::Triangle"
+RESIZE_FILTER_NAME = "PIL Image.Resampling.BILINEAR (antialiased triangle, Pillow's fixed-point two-pass resampling)"
 _GPS_LINE = re.compile(r"^(\S+)\s+E(-?[\d.]+)\s+N(-?[\d.]+)(?:\s+(\S+))?\s*$")
 
 

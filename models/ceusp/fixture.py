@@ -43,12 +43,22 @@ def _images(rng: np.random.Generator) -> dict[str, Image.Image]:
     rgba = np.dstack([base, (x * 255 // 199).astype(np.uint8)])
     return {
         "rgb.jpg": Image.fromarray(base),
+        "gray.jpg": Image.fromarray(np.ascontiguousarray(base[..., 0])),
+        "rgb444-progressive.jpg": Image.fromarray(base),
         "gray.png": Image.fromarray(np.ascontiguousarray(base[..., 1])),
         "rgba.png": Image.fromarray(rgba),
         "gray16.png": Image.fromarray(gray16),
         "gray16.tif": Image.fromarray(gray16),
         "square.png": Image.fromarray(np.ascontiguousarray(base[:128, :128])),
     }
+
+
+# JPEG variants: 4:2:0 baseline (PIL's default), greyscale, 4:4:4 progressive.
+_SAVE_OPTIONS = {
+    "rgb.jpg": {"quality": 90},
+    "gray.jpg": {"quality": 90},
+    "rgb444-progressive.jpg": {"quality": 85, "subsampling": 0, "progressive": True},
+}
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -65,7 +75,7 @@ def main(argv: list[str] | None = None) -> Path:
     cases = []
     for name, img in _images(np.random.default_rng(0)).items():
         path = out / "images" / name
-        img.save(path, quality=90) if name.endswith(".jpg") else img.save(path)
+        img.save(path, **_SAVE_OPTIONS.get(name, {}))
         pixels = load_image(path, SIZE)
         tensor = pixels.transpose(2, 0, 1)[None].astype(np.float32) / 255.0
         (descriptor,) = session.run(None, {INPUT_NAME: tensor})

@@ -1,9 +1,11 @@
 //! Subcommands of the `ceusp` tool.
 
 pub mod baseline;
+pub mod bench;
 pub mod common;
 pub mod demo;
 pub mod eval;
+pub mod fly;
 pub mod locate;
 pub mod progress;
 pub mod report;
@@ -34,10 +36,14 @@ pub enum Command {
     Locate(locate::LocateArgs),
     /// Float vs int8 (model and table codes) side by side on a labelled split.
     Eval(eval::EvalArgs),
+    /// Fly a flight log through the tracker: per-frame vs tracked error, abstention, plot.
+    Fly(fly::FlyArgs),
     /// The quantization accuracy report: markdown + SVG plots, shift robustness.
     Report(report::ReportArgs),
     /// Generate a synthetic DenseUAV-layout dataset (or, with `flight`, a drone flight).
     Sim(sim::SimArgs),
+    /// Encoder latency / throughput under tract (the peer of `python -m ceusp.bench`).
+    BenchEncoder(bench::BenchArgs),
     /// Evaluate non-learned baseline descriptors on a DenseUAV-layout dataset.
     Baseline(baseline::BaselineArgs),
 }
@@ -49,8 +55,10 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::BuildTable(a) => table::run(a),
         Command::Locate(a) => locate::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Fly(a) => fly::run(a),
         Command::Report(a) => report::run(a),
         Command::Sim(a) => sim::run(a),
         Command::Baseline(a) => baseline::run(a),
+        Command::BenchEncoder(a) => bench::run(a),
     }
 }

@@ -342,6 +342,10 @@ pub fn write_report(run: &EvalRun, out: &Path) -> PlotResult {
         );
     }
     md += "\nLatency is tract on this machine's CPU, one image per call, median of 30 after a warm-up.\n";
+    md += &format!(
+        "tract chose its kernels from `{}` (AMX int8 is left out: see `ceusp_edge::encoder::TRACT_ISA_EDIT`).\n",
+        ceusp_edge::encoder::kernel_isa()
+    );
     std::fs::write(out.join("report.md"), md)?;
     Ok(())
 }

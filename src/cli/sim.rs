@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use ceusp_edge::geo::GeoPoint;
-use ceusp_edge::sim::flight::{render_flight, FlightSpec};
+use ceusp_edge::sim::flight::{render_flight, render_tile_grid, FlightSpec, TileGrid};
 use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
 use clap::{Args, Subcommand, ValueEnum};
 
@@ -125,6 +125,23 @@ pub struct FlightArgs {
     /// Frames per second.
     #[arg(long, default_value_t = 1.0)]
     pub fps: f64,
+    /// Satellite tile grid step for the flight's table (`tiles/` + `tiles.csv`), metres.
+    #[arg(long, default_value_t = TileGrid::default().spacing_m)]
+    pub tile_spacing: f64,
+    /// Tiles are rendered within this distance of the path, metres.
+    #[arg(long, default_value_t = TileGrid::default().corridor_m)]
+    pub corridor: f64,
+    /// Leave the ground under frames START..END out of the tile grid (a stretch missing
+    /// from the table).
+    #[arg(long, value_parser = parse_gap)]
+    pub tile_gap: Option<(usize, usize)>,
+    /// Skip the tile grid (frames and trajectory only).
+    #[arg(long)]
+    pub no_tiles: bool,
+}
+
+fn parse_gap(s: &str) -> Result<(usize, usize), String> {
+    ceusp_edge::eval::flight::parse_range(s).map(|r| (r.start, r.end))
 }
 
 /// Runs `ceusp sim`.
@@ -191,5 +208,28 @@ fn run_flight(args: FlightArgs) -> Result<(), Box<dyn std::error::Error>> {
         args.out.display(),
         report.total_s
     );
+    if !args.no_tiles {
+        let grid = TileGrid {
+            spacing_m: args.tile_spacing,
+            corridor_m: args.corridor,
+            gap_frames: args.tile_gap,
+        };
+        let t0 = std::time::Instant::now();
+        let n = ceusp_edge::sim::flight::plan_tile_grid(&spec, &flight, grid)?.len();
+        let pb = bar(n, "tile points");
+        let tiles = render_tile_grid(&spec, &flight, grid, &args.out, &|done, _| {
+            pb.set_position(done as u64)
+        })?;
+        pb.finish();
+        println!(
+            "wrote {tiles} satellite tiles ({n} points every {:.0} m within {:.0} m of the path) \
+             and tiles.csv in {:.1} s; build the flight's table with \
+             `ceusp build-table --tiles {dir} --coords {dir}/tiles.csv --out table.bin`",
+            grid.spacing_m,
+            grid.corridor_m,
+            t0.elapsed().as_secs_f64(),
+            dir = args.out.display()
+        );
+    }
     Ok(())
 }

@@ -230,9 +230,37 @@ fn chain(e: TractError) -> String {
     format!("{e:#}")
 }
 
+/// The tract ISA edit applied before the first model is loaded, unless the environment
+/// sets `TRACT_CPU_ISA` itself: no AMX int8 kernels.
+///
+/// tract 0.23.10's Intel AMX int8 matmul kernel (`avx512amx_mmm_i32_16x16`, picked on
+/// Sapphire Rapids and later for the int8 model's QLinearConv/MatMul) segfaults
+/// intermittently on a `tileloaddt1` of its packed operand — about once per 20,000 int8
+/// images here (2 of 3 full `ceusp report` runs; caught under gdb). The AVX-512 VNNI
+/// kernels are used instead; the int8 descriptors are the same integers either way.
+pub const TRACT_ISA_EDIT: &str = "-amx-int8";
+
+fn avoid_faulty_kernels() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if std::env::var_os("TRACT_CPU_ISA").is_none() {
+            tract_onnx::prelude::tract_linalg::knobs::TRACT_CPU_ISA
+                .set(Some(TRACT_ISA_EDIT.to_string()));
+        }
+    });
+}
+
+/// The instruction-set features tract's kernels are chosen from (after
+/// [`TRACT_ISA_EDIT`]), e.g. `x86_64+avx+avx2+fma+…`: what `ceusp report` records.
+pub fn kernel_isa() -> String {
+    avoid_faulty_kernels();
+    format!("{:?}", tract_onnx::prelude::tract_linalg::isa::native())
+}
+
 impl Encoder {
     /// Loads `path`, checks it against `contract`, optimises it for one image.
     pub fn load(path: &Path, contract: InputContract) -> Result<Self, EncoderError> {
+        avoid_faulty_kernels();
         if !path.is_file() {
             return Err(EncoderError::MissingFile(path.to_path_buf()));
         }
@@ -371,5 +399,21 @@ impl Encoder {
             });
         }
         Ok(flat.chunks(d).map(<[f32]>::to_vec).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn amx_int8_kernels_are_left_out() {
+        if std::env::var_os("TRACT_CPU_ISA").is_none() {
+            let isa = super::kernel_isa();
+            println!("tract ISA: {isa}");
+            assert!(!isa.contains("amx-int8"), "{isa}");
+            assert!(
+                isa.starts_with("x86_64") || !cfg!(target_arch = "x86_64"),
+                "{isa}"
+            );
+        }
     }
 }

@@ -1,5 +1,5 @@
 //! The model's input contract, on the Rust side: decode → 8-bit RGB → resize the whole
-//! image to S×S with an antialiased triangle filter → `f32` NCHW in [0, 1].
+//! image to S×S with PIL's bilinear resampling, bit for bit → `f32` NCHW in [0, 1].
 //!
 //! It mirrors `models/ceusp/data.py::load_image` (PIL `convert("RGB")`, 16-bit grey
 //! scaled by 1/257 with rounding, alpha dropped, `Image.Resampling.BILINEAR`); mean/std
@@ -8,7 +8,6 @@
 
 use std::path::Path;
 
-use image::imageops::FilterType;
 use image::{DynamicImage, RgbImage};
 
 use super::EncoderError;
@@ -30,7 +29,64 @@ pub fn decode(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
             message: "truncated JPEG: no end-of-image marker after the last scan".into(),
         });
     }
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        if let Some(rgb) = decode_jpeg_libjpeg(bytes)? {
+            return Ok(DynamicImage::ImageRgb8(rgb));
+        }
+    }
     image::load_from_memory(bytes).map_err(EncoderError::from_image)
+}
+
+/// Largest JPEG accepted, in pixels (a 16-bit header can announce 4 gigapixels).
+pub const MAX_JPEG_PIXELS: u64 = 64 << 20;
+
+/// Decodes a JPEG with libjpeg (mozjpeg, a libjpeg-turbo fork, built from source): the
+/// same integer IDCT, fancy upsampling and colour conversion as the libjpeg-turbo inside
+/// Pillow, so decoded pixels equal the training side's bit for bit (the pure-Rust
+/// decoder differs by up to 2 levels, 1.8e-3 per descriptor component).
+///
+/// `Ok(None)` for colour spaces libjpeg cannot turn into RGB (CMYK, YCCK): the caller
+/// falls back to the `image` crate. libjpeg reports fatal errors by unwinding out of its
+/// error handler; they are caught here and become `BadImage`.
+fn decode_jpeg_libjpeg(bytes: &[u8]) -> Result<Option<RgbImage>, EncoderError> {
+    let bad = |message: String| EncoderError::BadImage {
+        path: None,
+        message,
+    };
+    let result = std::panic::catch_unwind(|| -> Result<Option<RgbImage>, String> {
+        let d = mozjpeg::Decompress::new_mem(bytes).map_err(|e| e.to_string())?;
+        if matches!(
+            d.color_space(),
+            mozjpeg::ColorSpace::JCS_CMYK | mozjpeg::ColorSpace::JCS_YCCK
+        ) {
+            return Ok(None);
+        }
+        let (w, h) = (d.width() as u64, d.height() as u64);
+        if w == 0 || h == 0 || w * h > MAX_JPEG_PIXELS {
+            return Err(format!(
+                "JPEG of {w}×{h} pixels (at most {MAX_JPEG_PIXELS} accepted)"
+            ));
+        }
+        let mut started = d.rgb().map_err(|e| e.to_string())?;
+        let (w, h) = (started.width() as u32, started.height() as u32);
+        let flat: Vec<u8> = started.read_scanlines().map_err(|e| e.to_string())?;
+        started.finish().map_err(|e| e.to_string())?;
+        RgbImage::from_raw(w, h, flat)
+            .map(Some)
+            .ok_or_else(|| "JPEG decoder returned fewer rows than the header".to_string())
+    });
+    match result {
+        Ok(Ok(img)) => Ok(img),
+        Ok(Err(message)) => Err(bad(format!("JPEG: {message}"))),
+        Err(payload) => {
+            let message = payload
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "libjpeg error".into());
+            Err(bad(format!("JPEG: {message}")))
+        }
+    }
 }
 
 /// Whether an end-of-image marker (`FF D9`) follows the last start-of-scan (`FF DA`).
@@ -50,7 +106,104 @@ pub fn rgb_resized(img: &DynamicImage, size: u32) -> RgbImage {
     if rgb.dimensions() == (size, size) {
         return rgb;
     }
-    image::imageops::resize(&rgb, size, size, FilterType::Triangle)
+    resize_bilinear_pil(&rgb, size, size)
+}
+
+/// Fixed-point precision of PIL's 8-bit resampling coefficients.
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// PIL's coefficients for one axis: per output index, the first input index and the
+/// fixed-point weights (`precompute_coeffs` + `normalize_coeffs_8bpc` of Pillow's
+/// Resample.c, bilinear filter, support 1 scaled by the downscale factor).
+fn pil_coeffs(in_size: u32, out_size: u32) -> Vec<(usize, Vec<i32>)> {
+    let scale = in_size as f64 / out_size as f64;
+    let filterscale = scale.max(1.0);
+    let support = filterscale;
+    let ss = 1.0 / filterscale;
+    (0..out_size)
+        .map(|xx| {
+            let center = (xx as f64 + 0.5) * scale;
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(in_size as i64) as usize;
+            let w: Vec<f64> = (xmin..xmax.max(xmin))
+                .map(|x| {
+                    let t = ((x as f64 - center + 0.5) * ss).abs();
+                    if t < 1.0 {
+                        1.0 - t
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let total: f64 = w.iter().sum();
+            let fixed = w
+                .iter()
+                .map(|&k| {
+                    let k = if total != 0.0 { k / total } else { k };
+                    let v = k * (1u32 << PRECISION_BITS) as f64;
+                    (if v < 0.0 { v - 0.5 } else { v + 0.5 }) as i32
+                })
+                .collect();
+            (xmin, fixed)
+        })
+        .collect()
+}
+
+fn clip8(acc: i64) -> u8 {
+    (acc >> PRECISION_BITS).clamp(0, 255) as u8
+}
+
+/// `Image.resize((w, h), Image.Resampling.BILINEAR)` of Pillow, bit for bit: a horizontal
+/// pass into an 8-bit intermediate image, then a vertical pass, both in fixed point. The
+/// training side resizes with PIL, so matching its rounding (not just its filter) keeps
+/// the descriptors within the model card's tolerance.
+pub fn resize_bilinear_pil(src: &RgbImage, w: u32, h: u32) -> RgbImage {
+    let (sw, sh) = src.dimensions();
+    if sw == 0 || sh == 0 || w == 0 || h == 0 {
+        return RgbImage::new(w, h);
+    }
+    let horiz = pil_coeffs(sw, w);
+    let vert = pil_coeffs(sh, h);
+    let half = 1i64 << (PRECISION_BITS - 1);
+    let raw = src.as_raw();
+    // Horizontal pass (only when the width changes), over the rows the vertical pass uses.
+    let (tmp, tw, row0) = if sw != w {
+        let first = vert.first().map_or(0, |v| v.0);
+        let last = vert.last().map_or(0, |v| v.0 + v.1.len());
+        let rows = last - first;
+        let mut out = vec![0u8; rows * w as usize * 3];
+        for y in 0..rows {
+            let line = &raw[(first + y) * sw as usize * 3..(first + y + 1) * sw as usize * 3];
+            for (xx, (xmin, k)) in horiz.iter().enumerate() {
+                for c in 0..3 {
+                    let mut acc = half;
+                    for (i, &kv) in k.iter().enumerate() {
+                        acc += line[(xmin + i) * 3 + c] as i64 * kv as i64;
+                    }
+                    out[(y * w as usize + xx) * 3 + c] = clip8(acc);
+                }
+            }
+        }
+        (out, w as usize, first)
+    } else {
+        (raw.to_vec(), sw as usize, 0)
+    };
+    if sh == h {
+        return RgbImage::from_raw(w, h, tmp).unwrap_or_else(|| RgbImage::new(w, h));
+    }
+    let mut out = vec![0u8; w as usize * h as usize * 3];
+    for (yy, (ymin, k)) in vert.iter().enumerate() {
+        for x in 0..tw {
+            for c in 0..3 {
+                let mut acc = half;
+                for (i, &kv) in k.iter().enumerate() {
+                    acc += tmp[((ymin - row0 + i) * tw + x) * 3 + c] as i64 * kv as i64;
+                }
+                out[(yy * tw + x) * 3 + c] = clip8(acc);
+            }
+        }
+    }
+    RgbImage::from_raw(w, h, out).unwrap_or_else(|| RgbImage::new(w, h))
 }
 
 /// Appends the NCHW `f32` planes (value / 255) of a `size`×`size` RGB image to `out`.
@@ -92,5 +245,55 @@ mod tests {
                 "cut {cut}: {e:?}"
             );
         }
+    }
+
+    /// Index of the first byte of marker `FF m`.
+    fn marker(bytes: &[u8], m: u8) -> usize {
+        bytes.windows(2).position(|w| w == [0xFF, m]).unwrap()
+    }
+
+    #[test]
+    fn libjpeg_errors_are_bad_images_not_panics() {
+        let full = jpeg();
+        // A frame header announcing 0 × 0 pixels (SOF0 height and width fields).
+        let mut zero = full.clone();
+        let sof = marker(&zero, 0xC0);
+        zero[sof + 5..sof + 9].copy_from_slice(&[0, 0, 0, 0]);
+        // A frame header announcing 65535 × 65535 pixels (over MAX_JPEG_PIXELS).
+        let mut huge = full.clone();
+        huge[sof + 5..sof + 9].copy_from_slice(&[0xFF; 4]);
+        // An unsupported precision (libjpeg fails inside its error handler).
+        let mut precision = full.clone();
+        precision[sof + 4] = 3;
+        // A Huffman table marker cut to nothing.
+        let mut dht = full.clone();
+        let d = marker(&dht, 0xC4);
+        dht[d + 2..d + 4].copy_from_slice(&[0, 1]);
+        for (name, bytes) in [
+            ("zero", zero),
+            ("huge", huge),
+            ("precision", precision),
+            ("dht", dht),
+        ] {
+            match decode(&bytes) {
+                Err(EncoderError::BadImage { message, .. }) => {
+                    assert!(message.starts_with("JPEG: "), "{name}: {message}")
+                }
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn jpeg_pixels_come_from_libjpeg() {
+        // Grey JPEGs decode to RGB with equal channels, the size of the header.
+        let grey = image::GrayImage::from_fn(24, 16, |x, y| image::Luma([(x * 10 + y) as u8]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        DynamicImage::ImageLuma8(grey)
+            .write_to(&mut out, image::ImageFormat::Jpeg)
+            .unwrap();
+        let img = decode(&out.into_inner()).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (24, 16));
+        assert!(img.pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2]));
     }
 }

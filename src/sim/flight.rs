@@ -10,8 +10,8 @@ use rayon::prelude::*;
 
 use super::appearance::Vintage;
 use super::camera::{Camera, Pose};
-use super::layout::{render_drone, write_jpeg, DatasetSpec};
-use super::render::{drone_rect, TileCache};
+use super::layout::{render_drone, write_jpeg, write_tiff, DatasetSpec};
+use super::render::{drone_rect, satellite_rect, satellite_view, TileCache};
 use super::rng::Rng;
 use super::sensor::SensorParams;
 use super::world::World;
@@ -184,7 +184,10 @@ pub fn plan_flight(
             x: a.x + (b.x - a.x) * t,
             y: a.y + (b.y - a.y) * t,
             alt: a.alt + (b.alt - a.alt) * t,
-            yaw_deg: heading + r.normal() * flight.yaw_jitter_deg,
+            // Image-up along the track (a fixed camera), or north (a heading-locked
+            // gimbal) when the dataset keeps images north-up.
+            yaw_deg: if dataset.track_heading { heading } else { 0.0 }
+                + r.normal() * flight.yaw_jitter_deg,
             pitch_deg: (r.normal() * dataset.max_tilt_deg / 2.0)
                 .clamp(-dataset.max_tilt_deg, dataset.max_tilt_deg),
             roll_deg: (r.normal() * dataset.max_tilt_deg / 2.0)
@@ -278,6 +281,160 @@ pub fn render_flight(
     })
 }
 
+/// The satellite tiles a user would put in the flash table for a flight: a square grid
+/// over the flight's corridor, each point rendered at the dataset's three satellite crops
+/// (H80/H90/H100 scales, current vintage).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TileGrid {
+    /// Grid step, metres.
+    pub spacing_m: f64,
+    /// Points within this distance of the flight path are tiled, metres.
+    pub corridor_m: f64,
+    /// Frames `(start, end)` (end exclusive) flown over ground missing from the table:
+    /// no point within `corridor_m` of their positions is tiled (a stretch the
+    /// tracker must coast through and recover from).
+    pub gap_frames: Option<(usize, usize)>,
+}
+
+impl Default for TileGrid {
+    /// 25 m steps (DenseUAV's tile spacing is about 20–30 m), 200 m either side.
+    fn default() -> Self {
+        TileGrid {
+            spacing_m: 25.0,
+            corridor_m: 200.0,
+            gap_frames: None,
+        }
+    }
+}
+
+/// Distance from `(x, y)` to the segment `a`–`b`, metres.
+fn segment_distance(x: f64, y: f64, a: Waypoint, b: Waypoint) -> f64 {
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 {
+        (((x - a.x) * dx + (y - a.y) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    ((x - a.x - t * dx).powi(2) + (y - a.y - t * dy).powi(2)).sqrt()
+}
+
+/// Grid points (world metres) within the corridor of `flight`, row by row, kept where the
+/// largest satellite crop fits inside the world.
+pub fn plan_tile_grid(
+    dataset: &DatasetSpec,
+    flight: &FlightSpec,
+    grid: TileGrid,
+) -> Result<Vec<(f64, f64)>, SimError> {
+    flight.validate()?;
+    let spacing_ok = grid.spacing_m >= 1.0 && grid.spacing_m.is_finite();
+    let corridor_ok = grid.corridor_m >= 0.0 && grid.corridor_m.is_finite();
+    if !(spacing_ok && corridor_ok) {
+        return Err(SimError::InvalidSpec(
+            "tile grid spacing must be >= 1 m and the corridor >= 0 m".into(),
+        ));
+    }
+    let crop = dataset.sat_crop_px.iter().copied().max().unwrap_or(0);
+    let half = crop as f64 * dataset.ortho.gsd_m / 2.0 + 4.0 * dataset.ortho.gsd_m;
+    let (lo, hi) = (half, dataset.area_m - half);
+    let steps = ((hi - lo) / grid.spacing_m).floor().max(0.0) as usize + 1;
+    let gap: Vec<(f64, f64)> = match grid.gap_frames {
+        Some((a, b)) => plan_flight(dataset, flight)?
+            .iter()
+            .filter(|f| (a..b).contains(&f.index))
+            .map(|f| (f.pose.x, f.pose.y))
+            .collect(),
+        None => Vec::new(),
+    };
+    let mut points = Vec::new();
+    for j in 0..steps {
+        let y = lo + j as f64 * grid.spacing_m;
+        for i in 0..steps {
+            let x = lo + i as f64 * grid.spacing_m;
+            let near = flight
+                .waypoints
+                .windows(2)
+                .any(|w| segment_distance(x, y, w[0], w[1]) <= grid.corridor_m);
+            let in_gap = gap
+                .iter()
+                .any(|&(gx, gy)| (gx - x).hypot(gy - y) <= grid.corridor_m);
+            if near && !in_gap {
+                points.push((x, y));
+            }
+        }
+    }
+    if points.len() > 200_000 {
+        return Err(SimError::InvalidSpec(format!(
+            "{} tile grid points is too many",
+            points.len()
+        )));
+    }
+    Ok(points)
+}
+
+/// Renders the tile grid into `out/tiles/PPPPPP_H.tif` and `out/tiles.csv`
+/// (`file,lat,lon,tile_id`, tile id = point × 3 + crop index): the layout
+/// `ceusp build-table --tiles DIR --coords CSV` reads. Returns the number of tiles.
+pub fn render_tile_grid(
+    dataset: &DatasetSpec,
+    flight: &FlightSpec,
+    grid: TileGrid,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<usize, SimError> {
+    let points = plan_tile_grid(dataset, flight, grid)?;
+    let dir = out.join("tiles");
+    std::fs::create_dir_all(&dir).map_err(|e| SimError::io(&dir, e))?;
+    let world = World::generate(dataset.world_config());
+    let mut cache = TileCache::new(&world, dataset.ortho);
+    let crop = dataset.sat_crop_px.iter().copied().max().unwrap_or(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    for (c, chunk) in points.chunks(32).enumerate() {
+        let mut keys = BTreeSet::new();
+        for &(x, y) in chunk {
+            keys.extend(
+                cache.keys_for(Vintage::Current, satellite_rect(&dataset.ortho, x, y, crop)),
+            );
+        }
+        cache.retain_exactly(&keys);
+        let mosaic = cache.mosaic(Vintage::Current);
+        chunk.par_iter().enumerate().try_for_each(|(k, &(x, y))| {
+            let p = c * 32 + k;
+            for (h, &crop_px) in dataset.sat_crop_px.iter().enumerate() {
+                let img = satellite_view(&mosaic, x, y, crop_px, dataset.sat_px);
+                write_tiff(
+                    &dir.join(format!("{p:06}_{h}.tif")),
+                    &img,
+                    dataset.sat_px,
+                    dataset.sat_px,
+                )?;
+            }
+            progress(
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                points.len(),
+            );
+            Ok::<(), SimError>(())
+        })?;
+    }
+    let geo = dataset.georef();
+    let mut csv = String::from("file,lat,lon,tile_id\n");
+    for (p, &(x, y)) in points.iter().enumerate() {
+        let g = geo.to_geo(x, y);
+        for h in 0..dataset.sat_crop_px.len() {
+            let _ = writeln!(
+                csv,
+                "tiles/{p:06}_{h}.tif,{:.7},{:.7},{}",
+                g.lat_deg(),
+                g.lon_deg(),
+                p * 3 + h
+            );
+        }
+    }
+    let path = out.join("tiles.csv");
+    std::fs::write(&path, csv).map_err(|e| SimError::io(&path, e))?;
+    Ok(points.len() * dataset.sat_crop_px.len())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -301,5 +458,51 @@ mod tests {
         assert!((frames[60].pose.y - 200.0).abs() < 1e-9 && frames[60].pose.yaw_deg.abs() < 1e-9);
         assert!(FlightSpec::parse_waypoints("1,2").is_err());
         assert!(FlightSpec::parse_waypoints("1,2,x").is_err());
+    }
+
+    #[test]
+    fn tile_grid_covers_the_corridor_and_leaves_the_gap_out() {
+        let ds = DatasetSpec::preset(Preset::Default, 1);
+        let f = FlightSpec {
+            waypoints: FlightSpec::parse_waypoints("300,300,80; 900,300,80").unwrap(),
+            ..FlightSpec::default_for(&ds)
+        };
+        let (a, b) = (f.waypoints[0], f.waypoints[1]);
+        let g = TileGrid {
+            spacing_m: 25.0,
+            corridor_m: 50.0,
+            gap_frames: None,
+        };
+        let pts = plan_tile_grid(&ds, &f, g).unwrap();
+        assert!(pts
+            .iter()
+            .all(|&(x, y)| segment_distance(x, y, a, b) <= 50.0));
+        let frames = plan_flight(&ds, &f).unwrap();
+        // Every frame has a tile centre within half a grid diagonal.
+        assert!(frames.iter().all(|fr| pts
+            .iter()
+            .any(|&(x, y)| (x - fr.pose.x).hypot(y - fr.pose.y) <= 17.7)));
+        let gapped = plan_tile_grid(
+            &ds,
+            &f,
+            TileGrid {
+                gap_frames: Some((20, 40)),
+                ..g
+            },
+        )
+        .unwrap();
+        assert!(gapped.len() < pts.len());
+        for fr in &frames[20..40] {
+            assert!(gapped
+                .iter()
+                .all(|&(x, y)| (x - fr.pose.x).hypot(y - fr.pose.y) > 50.0));
+        }
+        for bad in [0.0, f64::NAN] {
+            let g = TileGrid {
+                spacing_m: bad,
+                ..g
+            };
+            assert!(plan_tile_grid(&ds, &f, g).is_err());
+        }
     }
 }

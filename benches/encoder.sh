@@ -1,0 +1,81 @@
+#!/usr/bin/env bash
+# Encoder speed, one series on the same inputs: tract (`ceusp bench-encoder`) and
+# onnxruntime (`python -m ceusp.bench`), f32 and int8, for the bundled edge model (160²)
+# and a ConvNeXt-T CEUSP at 256² (random weights, same export and int8 recipe), with
+# 1 thread and with all cores. Writes benches/ENCODER.md (medians and ratios).
+#
+#   bash benches/encoder.sh            # ~10 min on 2 cores once tract is built
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/ceusp-edge/target}"
+py="${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python"
+RUNS="${RUNS:-30}"
+out="$CARGO_TARGET_DIR/encoder-bench"
+mkdir -p "$out"
+bash models/setup.sh >/dev/null
+cargo build --release -q --features cli --bin ceusp
+ceusp="$CARGO_TARGET_DIR/release/ceusp"
+if [ ! -f "$out/ceusp_convnext_t_256_int8.onnx" ]; then
+  PYTHONPATH=models "$py" -m ceusp.bench --make-convnext-t "$out"
+fi
+# One structured picture per input size (content does not change the work done).
+"$py" - "$out" <<'PY'
+import sys, numpy as np
+from PIL import Image
+rng = np.random.default_rng(0)
+for s in (160, 256):
+    y, x = np.mgrid[0:s, 0:s]
+    img = np.stack([x * 255 / s, y * 255 / s, ((x + y) % 64) * 4], axis=2) + rng.normal(0, 20, (s, s, 3))
+    Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).save(f"{sys.argv[1]}/bench_{s}.png")
+PY
+all=$(nproc)
+results="$out/results.jsonl"
+: > "$results"
+for pair in "bundled 160 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp_edge_int8.onnx" \
+            "convnext_t 256 $out/ceusp_convnext_t_256_f32.onnx $out/ceusp_convnext_t_256_int8.onnx"; do
+  read -r name size f32 int8 <<<"$pair"
+  for threads in 1 "$all"; do
+    for prec in f32 int8; do
+      m=$f32; [ "$prec" = int8 ] && m=$int8
+      echo "== $name $prec, $threads thread(s)" >&2
+      "$ceusp" bench-encoder --model "$m" --image "$out/bench_$size.png" --threads "$threads" --runs "$RUNS" \
+        | sed "s/^{/{\"net\":\"$name\",\"precision\":\"$prec\",/" >> "$results"
+      PYTHONPATH=models "$py" -m ceusp.bench --onnx "$m" --image "$out/bench_$size.png" --threads "$threads" --runs "$RUNS" \
+        | sed "s/^{/{\"net\":\"$name\",\"precision\":\"$prec\",/" >> "$results"
+    done
+  done
+done
+"$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" > benches/ENCODER.md <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1])]
+cores, cpu = int(sys.argv[2]), sys.argv[3]
+def get(net, prec, rt, threads):
+    for r in rows:
+        if r["net"] == net and r["precision"] == prec and r["runtime"].startswith(rt) and r["threads"] == threads:
+            # all cores: tract runs one image per thread (throughput), onnxruntime splits one image
+            return 1000.0 / r["images_per_s"] if "images_per_s" in r and threads > 1 else r["median_ms"]
+tract_rt = next(r["runtime"] for r in rows if r["runtime"].startswith("tract"))
+ort_rt = next(r["runtime"] for r in rows if r["runtime"].startswith("onnxruntime"))
+print("# Encoder speed: tract vs onnxruntime, f32 vs int8\n")
+print(f"Written by `bash benches/encoder.sh` on {cpu} ({cores} cores). Runtimes: {tract_rt}; {ort_rt}.")
+print("Milliseconds per image. *1 thread*: median latency of one image at a time. "
+      f"*{cores} cores*: tract encodes one image per thread, {cores} in flight (1000 / throughput); "
+      f"onnxruntime splits each image over {cores} intra-op threads (median latency).\n")
+print(f"| model | precision | tract, 1 thread | onnxruntime, 1 thread | tract, {cores} cores | onnxruntime, {cores} cores |")
+print("|---|---|---|---|---|---|")
+nets = [("bundled", "bundled edge model (convnext_atto, 160²)"), ("convnext_t", "ConvNeXt-T CEUSP, 256² (random weights)")]
+for net, label in nets:
+    for prec in ("f32", "int8"):
+        v = [get(net, prec, rt, t) for t in (1, cores) for rt in ("tract", "onnxruntime")]
+        print(f"| {label} | {prec} | {v[0]:.1f} | {v[1]:.1f} | {v[2]:.1f} | {v[3]:.1f} |")
+print("\n## Ratios\n")
+print("| model | threads | tract int8 / tract f32 (target ≤ 0.67) | tract int8 / onnxruntime int8 | onnxruntime int8 / f32 |")
+print("|---|---|---|---|---|")
+for net, label in nets:
+    for t in (1, cores):
+        tf, ti = get(net, "f32", "tract", t), get(net, "int8", "tract", t)
+        of, oi = get(net, "f32", "onnxruntime", t), get(net, "int8", "onnxruntime", t)
+        print(f"| {label} | {t} | {ti / tf:.2f} | {ti / oi:.2f} | {oi / of:.2f} |")
+print("\nRaw results (one JSON object per run series): `$CARGO_TARGET_DIR/encoder-bench/results.jsonl`.")
+PY
+cat benches/ENCODER.md

@@ -1,0 +1,95 @@
+//! A short sim flight through the whole sequential path: frames rendered over ground the
+//! bundled model never trained on, a flash table of the flight's corridor built with the
+//! bundled int8 model, every frame localized alone (full scan) and through the tracker.
+//! The tracked error must be below the per-frame error, and no estimate the tracker
+//! emits may lie farther from the truth than its own gate allows.
+//!
+//! `cargo test --release -p host-tests --test flight_tracking -- --nocapture` prints the
+//! numbers.
+
+use std::path::{Path, PathBuf};
+
+use ceusp_edge::encoder::{Encoder, InputContract};
+use ceusp_edge::eval::flight::{self, FlyOptions};
+use ceusp_edge::eval::{self, Split, TableCodec};
+use ceusp_edge::sim::flight::{render_flight, render_tile_grid, FlightSpec, TileGrid};
+use ceusp_edge::sim::{DatasetSpec, Preset};
+use ceusp_edge::track::TrackState;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// North, then west, over the held-out east side of the bundled model's world (seed 1;
+/// its training locations end at x ≈ 1060 m). Not one of the flights the tracker's
+/// defaults were tuned on.
+const WAYPOINTS: &str = "1450,250,85; 1450,850,90; 1250,850,95";
+
+#[test]
+fn tracked_error_beats_per_frame_error_and_stays_inside_the_gate() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("flight-tracking");
+    let mut spec = DatasetSpec::preset(Preset::Default, 1);
+    spec.track_heading = false; // a heading-locked gimbal: frames north-up
+    let mut plan = FlightSpec::default_for(&spec);
+    plan.waypoints = FlightSpec::parse_waypoints(WAYPOINTS).unwrap();
+    let grid = TileGrid {
+        spacing_m: 25.0,
+        corridor_m: 100.0,
+        gap_frames: None,
+    };
+    if !dir.join("tiles.csv").is_file() {
+        let _ = std::fs::remove_dir_all(&dir);
+        render_flight(&spec, &plan, &dir, &|_, _| {}).expect("flight renders");
+        render_tile_grid(&spec, &plan, grid, &dir, &|_, _| {}).expect("tiles render");
+    }
+    let model = repo().join("models/bundled/ceusp_edge_int8.onnx");
+    let enc = Encoder::load(&model, InputContract::from_onnx(&model).unwrap()).unwrap();
+    let tiles = Split::tiles(&dir, &dir.join("tiles.csv")).unwrap();
+    let g = eval::encode_items(&enc, &tiles, None, &|_| {}).unwrap();
+    let table = eval::build_table(&tiles, &g, TableCodec::Int8, [0; 32]).unwrap();
+    let frames = flight::read_trajectory(&dir).unwrap();
+    let d = flight::encode_frames(&enc, &frames, None, &|_| {}).unwrap();
+    let opts = FlyOptions::default();
+    let run = flight::fly(&table, &frames, &d, &opts).unwrap();
+    let s = flight::summarize(&run, &opts);
+    println!(
+        "{} frames, {} tiles: per frame CEP50 {:.1} m CEP95 {:.1} m ({:.1} % false); \
+         tracked CEP50 {:.1} m CEP95 {:.1} m max {:.1} m ({:.1} % false, coverage {:.1} %); \
+         first fix after {:?} s",
+        s.frames,
+        tiles.len(),
+        s.raw.median_m,
+        s.raw.p95_m,
+        100.0 * s.raw_false_fix_rate,
+        s.tracked.median_m,
+        s.tracked.p95_m,
+        s.tracked_max_m,
+        100.0 * s.tracked_false_fix_rate,
+        100.0 * s.tracked_coverage,
+        s.time_to_first_fix_s
+    );
+    assert!(run.iter().any(|r| r.state == TrackState::Tracking));
+    assert!(
+        s.tracked_coverage >= 0.5,
+        "the tracker abstained on most frames"
+    );
+    assert!(
+        s.tracked.median_m < s.raw.median_m && s.tracked.p95_m < s.raw.p95_m,
+        "tracking must beat single frames: {:?} vs {:?}",
+        s.tracked,
+        s.raw
+    );
+    // Same frames, same comparison: the tracker is not just choosing easy frames.
+    assert!(s.tracked.median_m < s.raw_on_tracked_frames.median_m);
+    assert!(
+        s.tracked_max_m <= opts.tracker.gate_abs_m,
+        "an estimate {:.0} m from the truth was emitted (gate {:.0} m)",
+        s.tracked_max_m,
+        opts.tracker.gate_abs_m
+    );
+    // The abstention curve is monotone in coverage.
+    assert!(s
+        .abstention
+        .windows(2)
+        .all(|w| w[1].coverage <= w[0].coverage));
+}

@@ -1,0 +1,90 @@
+//! `ceusp bench-encoder`: encoder latency and throughput under tract, one JSON line, the
+//! peer of `python -m ceusp.bench` (onnxruntime). `benches/encoder.sh` runs the series.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use rayon::prelude::*;
+
+use super::common::open_encoder;
+
+/// `ceusp bench-encoder --model M --image P [--threads N] [--runs R]`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Encoder ONNX file.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// An image already at the model's input size (timing excludes decoding and resizing).
+    #[arg(long)]
+    pub image: PathBuf,
+    /// 1: latency of one image at a time. N > 1: throughput with N images in flight, one
+    /// per thread (how `ceusp eval` uses the cores; tract runs each image on one thread).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Timed runs per thread, after 3 warm-ups.
+    #[arg(long, default_value_t = 30)]
+    pub runs: usize,
+}
+
+fn pick(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Runs `ceusp bench-encoder`.
+pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let enc = open_encoder(&args.model, None)?;
+    let size = enc.contract().size;
+    let img = ceusp_edge::encoder::preprocess::load(&args.image)?.to_rgb8();
+    if img.dimensions() != (size, size) {
+        return Err(format!(
+            "{}: {}×{}, the model wants {size}×{size}",
+            args.image.display(),
+            img.width(),
+            img.height()
+        )
+        .into());
+    }
+    let threads = args.threads.max(1);
+    let runs = args.runs.max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    let raw = img.as_raw();
+    let (mut times, wall) = pool.install(|| -> Result<(Vec<f64>, f64), String> {
+        (0..threads)
+            .into_par_iter()
+            .try_for_each(|_| (0..3).try_for_each(|_| enc.encode_rgb8(raw).map(|_| ())))
+            .map_err(|e| e.to_string())?;
+        let t0 = Instant::now();
+        let per_thread: Vec<Vec<f64>> = (0..threads)
+            .into_par_iter()
+            .map(|_| {
+                (0..runs)
+                    .map(|_| {
+                        let t = Instant::now();
+                        enc.encode_rgb8(raw)
+                            .map(|_| t.elapsed().as_secs_f64() * 1e3)
+                            .map_err(|e| e.to_string())
+                    })
+                    .collect::<Result<Vec<f64>, String>>()
+            })
+            .collect::<Result<_, _>>()?;
+        Ok((per_thread.concat(), t0.elapsed().as_secs_f64()))
+    })?;
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{}",
+        serde_json::json!({
+            "runtime": format!("tract 0.23.10 ({})", ceusp_edge::encoder::kernel_isa()),
+            "model": args.model.display().to_string(),
+            "threads": threads,
+            "runs": runs,
+            "median_ms": pick(&times, 0.5),
+            "p10_ms": pick(&times, 0.1),
+            "p90_ms": pick(&times, 0.9),
+            "images_per_s": (threads * runs) as f64 / wall,
+        })
+    );
+    Ok(())
+}
