@@ -77,6 +77,9 @@ step "main job: ceusp demo (sim area -> table with the bundled int8 model -> fix
 cargo run --release --features cli -- demo --out "$CARGO_TARGET_DIR/ceusp-demo"   # the README's main-job command
 cargo run --release -p host-tests --example quickstart
 
+step "aarch64: the encoder cross-built and run under qemu-aarch64 (Cortex-A72, Cortex-A53): kernels, descriptors vs x86-64"
+AARCH64_MD="$CARGO_TARGET_DIR/AARCH64.md" bash benches/aarch64.sh
+
 if [ "$FUZZ_SECONDS" -gt 0 ]; then
   step "fuzz smoke runs: table_parse and frame_decoder, ${FUZZ_SECONDS}s each"
   command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --version 0.13.2

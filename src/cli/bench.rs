@@ -25,6 +25,9 @@ pub struct BenchArgs {
     /// Timed runs per thread, after 3 warm-ups.
     #[arg(long, default_value_t = 30)]
     pub runs: usize,
+    /// Also write the image's descriptor here (JSON array), to compare architectures.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
 }
 
 fn pick(sorted: &[f64], q: f64) -> f64 {
@@ -44,6 +47,10 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             img.height()
         )
         .into());
+    }
+    if let Some(path) = &args.dump {
+        let d = enc.encode_rgb8(img.as_raw())?;
+        std::fs::write(path, serde_json::to_string(&d)?)?;
     }
     let threads = args.threads.max(1);
     let runs = args.runs.max(1);
@@ -84,6 +91,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             "p10_ms": pick(&times, 0.1),
             "p90_ms": pick(&times, 0.9),
             "images_per_s": (threads * runs) as f64 / wall,
+            "matmul_kernels": enc.matmul_kernels(),
         })
     );
     Ok(())

@@ -230,8 +230,8 @@ fn chain(e: TractError) -> String {
     format!("{e:#}")
 }
 
-/// The tract ISA edit applied before the first model is loaded, unless the environment
-/// sets `TRACT_CPU_ISA` itself: no AMX int8 kernels.
+/// The tract ISA edit applied on x86-64 before the first model is loaded, unless the
+/// environment sets `TRACT_CPU_ISA` itself: no AMX int8 kernels.
 ///
 /// tract 0.23.10's Intel AMX int8 matmul kernel (`avx512amx_mmm_i32_16x16`, picked on
 /// Sapphire Rapids and later for the int8 model's QLinearConv/MatMul) segfaults
@@ -243,7 +243,8 @@ pub const TRACT_ISA_EDIT: &str = "-amx-int8";
 fn avoid_faulty_kernels() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        if std::env::var_os("TRACT_CPU_ISA").is_none() {
+        // x86-64 only: tract rejects (panics on) a token of another architecture.
+        if cfg!(target_arch = "x86_64") && std::env::var_os("TRACT_CPU_ISA").is_none() {
             tract_onnx::prelude::tract_linalg::knobs::TRACT_CPU_ISA
                 .set(Some(TRACT_ISA_EDIT.to_string()));
         }
@@ -314,6 +315,28 @@ impl Encoder {
             });
         }
         typed.into_runnable().map_err(model_err)
+    }
+
+    /// The matrix-multiply kernels tract chose for the single-image plan, with how many
+    /// operators use each (e.g. `avx512_mmm_f32_16x12`, `arm64simd_mmm_i32_8x8`): what
+    /// the int8 model actually runs on a given CPU.
+    pub fn matmul_kernels(&self) -> Vec<(String, usize)> {
+        let mut counts = std::collections::BTreeMap::<String, usize>::new();
+        for node in self.single.model().nodes() {
+            let Ok(info) = node.op.info() else { continue };
+            let mut seen = std::collections::BTreeSet::new();
+            for line in info.iter().filter(|l| l.starts_with("Mult")) {
+                for token in line.split(|c: char| !(c.is_ascii_alphanumeric() || c == '_')) {
+                    if token.contains("mmm") || token.contains("mmv") {
+                        seen.insert(token.to_string());
+                    }
+                }
+            }
+            for k in seen {
+                *counts.entry(k).or_default() += 1;
+            }
+        }
+        counts.into_iter().collect()
     }
 
     /// The contract the encoder was loaded with.
@@ -406,7 +429,8 @@ impl Encoder {
 mod tests {
     #[test]
     fn amx_int8_kernels_are_left_out() {
-        if std::env::var_os("TRACT_CPU_ISA").is_none() {
+        // x86-64 only: tract rejects (panics on) a token of another architecture.
+        if cfg!(target_arch = "x86_64") && std::env::var_os("TRACT_CPU_ISA").is_none() {
             let isa = super::kernel_isa();
             println!("tract ISA: {isa}");
             assert!(!isa.contains("amx-int8"), "{isa}");

@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# The encoder on aarch64, the real boards' architecture: cross-builds `ceusp` for
+# aarch64-unknown-linux-gnu and runs the bundled f32 and int8 models under qemu-aarch64
+# with the CPU pinned (QEMU's default `max` CPU has SVE, which the boards lack):
+# Cortex-A72 (Raspberry Pi 4 class, no dot product) and Cortex-A53. Prints the ISA set
+# and the matmul kernels tract picks, and how far the descriptors are from x86's.
+# QEMU gives no meaningful timing, so none is reported. Writes benches/AARCH64.md.
+#
+#   bash benches/aarch64.sh       # a clean cross-build of tract takes ~5-10 min
+#
+# Fails when a descriptor differs from x86's by more than 1e-4 (run-all.sh runs it, writing
+# the table under the target directory instead: AARCH64_MD=path).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/ceusp-edge/target}"
+py="${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python"
+T=aarch64-unknown-linux-gnu
+rustup target list --installed | grep -qx "$T" || rustup target add "$T"
+if ! command -v aarch64-linux-gnu-gcc >/dev/null || ! command -v qemu-aarch64 >/dev/null; then
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc-aarch64-linux-gnu qemu-user >/dev/null
+fi
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
+cargo build --release -q --features cli --bin ceusp
+cargo build --release -q --features cli --bin ceusp --target "$T"
+out="$CARGO_TARGET_DIR/aarch64-check"
+mkdir -p "$out"
+"$py" - "$out/frame_160.png" <<'PY'
+import sys, numpy as np
+from PIL import Image
+rng = np.random.default_rng(0)
+y, x = np.mgrid[0:160, 0:160]
+img = np.stack([x * 1.6, y * 1.6, ((x + y) % 64) * 4], axis=2) + rng.normal(0, 20, (160, 160, 3))
+Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).save(sys.argv[1])
+PY
+: > "$out/results.jsonl"
+for p in f32 int8; do
+  m="models/bundled/ceusp_edge_$p.onnx"
+  "$CARGO_TARGET_DIR/release/ceusp" bench-encoder --model "$m" --image "$out/frame_160.png" --runs 1 \
+    --dump "$out/x86_64_$p.json" | sed "s/^{/{\"cpu\":\"x86_64 host\",\"precision\":\"$p\",/" >> "$out/results.jsonl"
+  for cpu in cortex-a72 cortex-a53; do
+    echo "== $p on qemu-aarch64 -cpu $cpu" >&2
+    # Under qemu-user /proc/cpuinfo is the host's, so tell tract which core it is on.
+    TRACT_CPU_AARCH64_KIND="${cpu#cortex-}" qemu-aarch64 -cpu "$cpu" -L /usr/aarch64-linux-gnu "$CARGO_TARGET_DIR/$T/release/ceusp" bench-encoder \
+      --model "$m" --image "$out/frame_160.png" --runs 1 --dump "$out/${cpu}_$p.json" \
+      | sed "s/^{/{\"cpu\":\"$cpu\",\"precision\":\"$p\",/" >> "$out/results.jsonl"
+  done
+done
+md="${AARCH64_MD:-benches/AARCH64.md}"
+"$py" - "$out" > "$md" <<'PY'
+import json, sys
+import numpy as np
+out = sys.argv[1]
+rows = [json.loads(l) for l in open(f"{out}/results.jsonl")]
+print("# The encoder on aarch64 (qemu-aarch64, pinned CPUs)\n")
+print("Written by `bash benches/aarch64.sh`: `ceusp` cross-built for aarch64-unknown-linux-gnu, the "
+      "bundled models run on one 160² frame. *max |Δ|*: largest per-component difference of the "
+      "descriptor from the x86-64 host's (descriptors are L2-normalised per 512-d part). No timings: "
+      "QEMU's are meaningless.\n")
+worst = 0.0
+print("| model | CPU | ISA set tract detects | matmul kernels (operators using each) | max abs Δ vs x86-64 | cosine vs x86-64 |")
+print("|---|---|---|---|---|---|")
+for r in rows:
+    cpu, p = r["cpu"], r["precision"]
+    isa = r["runtime"].split("(", 1)[1].rstrip(")")
+    kernels = ", ".join(f"`{k}` ×{n}" for k, n in r["matmul_kernels"])
+    d = np.array(json.load(open(f"{out}/{'x86_64' if cpu.startswith('x86') else cpu}_{p}.json")))
+    ref = np.array(json.load(open(f"{out}/x86_64_{p}.json")))
+    diff = float(np.abs(d - ref).max())
+    cos = float(d @ ref / (np.linalg.norm(d) * np.linalg.norm(ref)))
+    print(f"| {p} | {cpu} | {isa} | {kernels} | {diff:.2e} | {cos:.6f} |")
+    worst = max(worst, diff)
+print("\n`TRACT_CPU_AARCH64_KIND` tells tract the core (under qemu-user it would read the "
+      "host's /proc/cpuinfo); on a board tract probes it itself.")
+if worst > 1e-4:
+    sys.exit(f"aarch64 descriptors differ from x86-64 by {worst:.2e} (> 1e-4)")
+PY
+cat "$md"
