@@ -45,7 +45,13 @@ for pair in "bundled 160 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp
     done
   done
 done
-"$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" > benches/ENCODER.md <<'PY'
+# Where the time goes: per operator type, one image at a time, the bundled model.
+: > "$out/profile.jsonl"
+for prec in f32 int8; do
+  "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
+    --runs 10 --profile | sed "s/^{/{\"precision\":\"$prec\",/" >> "$out/profile.jsonl"
+done
+"$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" "$out/profile.jsonl" > benches/ENCODER.md <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
 cores, cpu = int(sys.argv[2]), sys.argv[3]
@@ -76,6 +82,17 @@ for net, label in nets:
         tf, ti = get(net, "f32", "tract", t), get(net, "int8", "tract", t)
         of, oi = get(net, "f32", "onnxruntime", t), get(net, "int8", "onnxruntime", t)
         print(f"| {label} | {t} | {ti / tf:.2f} | {ti / oi:.2f} | {oi / of:.2f} |")
-print("\nRaw results (one JSON object per run series): `$CARGO_TARGET_DIR/encoder-bench/results.jsonl`.")
+prof = {json.loads(l)["precision"]: json.loads(l) for l in open(sys.argv[4])}
+print("\n## Where the time goes (tract, bundled model, 1 thread)\n")
+print("Per operator type of the optimised plan: nodes and mean ms per image over 10 runs, timed "
+      "node by node (`ceusp bench-encoder --profile`; the sum exceeds the plain latency by the "
+      "timing overhead).\n")
+for prec in ("f32", "int8"):
+    ops = prof[prec]["ops"]
+    total = sum(o[2] for o in ops)
+    print(f"**{prec}** ({total:.1f} ms in all): " + "; ".join(f"{o[0]} ×{o[1]} {o[2]:.1f} ms" for o in ops[:8]) + "\n")
+    kern = ", ".join(f"`{k}` ×{n}" for k, n in prof[prec]["matmul_kernels"])
+    print(f"matmul kernels: {kern}\n")
+print("Raw results (one JSON object per run series): `$CARGO_TARGET_DIR/encoder-bench/results.jsonl`, `profile.jsonl`.")
 PY
 cat benches/ENCODER.md

@@ -28,6 +28,10 @@ pub struct BenchArgs {
     /// Also write the image's descriptor here (JSON array), to compare architectures.
     #[arg(long)]
     pub dump: Option<PathBuf>,
+    /// Also time each operator type (one image at a time, `--runs` runs): `"ops"` in the
+    /// output, `[name, nodes, ms per image]`, slowest first.
+    #[arg(long)]
+    pub profile: bool,
 }
 
 fn pick(sorted: &[f64], q: f64) -> f64 {
@@ -80,6 +84,11 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
         Ok((per_thread.concat(), t0.elapsed().as_secs_f64()))
     })?;
     times.sort_by(f64::total_cmp);
+    let ops = if args.profile {
+        enc.profile_ops(raw, runs)?
+    } else {
+        Vec::new()
+    };
     println!(
         "{}",
         serde_json::json!({
@@ -92,6 +101,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             "p90_ms": pick(&times, 0.9),
             "images_per_s": (threads * runs) as f64 / wall,
             "matmul_kernels": enc.matmul_kernels(),
+            "ops": ops,
         })
     );
     Ok(())

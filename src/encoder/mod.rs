@@ -339,6 +339,61 @@ impl Encoder {
         counts.into_iter().collect()
     }
 
+    /// Where one image's time goes: for each operator type of the optimised single-image
+    /// plan, how many nodes it has and its mean milliseconds per image over `runs` runs
+    /// (after one warm-up), slowest first. For finding the int8 path's costs.
+    pub fn profile_ops(
+        &self,
+        pixels: &[u8],
+        runs: usize,
+    ) -> Result<Vec<(String, usize, f64)>, EncoderError> {
+        use tract_onnx::tract_core::internal::SimpleState;
+        let s = self.contract.size;
+        let rgb = image::RgbImage::from_raw(s, s, pixels.to_vec()).ok_or_else(|| {
+            EncoderError::InputShape {
+                expected: format!("{} bytes ({s}×{s} RGB)", 3 * s * s),
+                found: format!("{} bytes", pixels.len()),
+            }
+        })?;
+        let mut input = Vec::new();
+        preprocess::push_tensor(&rgb, &mut input);
+        let run_err = |e: TractError| EncoderError::Run(chain(e));
+        let tensor =
+            Tensor::from_shape(&[1, 3, s as usize, s as usize], &input).map_err(run_err)?;
+        let mut state = SimpleState::new(&self.single).map_err(run_err)?;
+        let mut totals = std::collections::BTreeMap::<String, (usize, f64)>::new();
+        for run in 0..=runs.max(1) {
+            let mut this_run = std::collections::BTreeMap::<String, (usize, f64)>::new();
+            state
+                .run_plan_with_eval(
+                    tvec!(tensor.clone().into()),
+                    |ctx, op_state, node, inputs| {
+                        let t = std::time::Instant::now();
+                        let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, inputs);
+                        let e = this_run.entry(node.op.name().to_string()).or_default();
+                        e.0 += 1;
+                        e.1 += t.elapsed().as_secs_f64() * 1e3;
+                        out
+                    },
+                )
+                .map_err(run_err)?;
+            if run > 0 {
+                for (k, (n, ms)) in this_run {
+                    let e = totals.entry(k).or_default();
+                    e.0 = n;
+                    e.1 += ms;
+                }
+            }
+        }
+        let runs = runs.max(1) as f64;
+        let mut out: Vec<(String, usize, f64)> = totals
+            .into_iter()
+            .map(|(k, (n, ms))| (k, n, ms / runs))
+            .collect();
+        out.sort_by(|a, b| b.2.total_cmp(&a.2));
+        Ok(out)
+    }
+
     /// The contract the encoder was loaded with.
     pub fn contract(&self) -> InputContract {
         self.contract
