@@ -87,6 +87,23 @@ fn tracked_error_beats_per_frame_error_and_stays_inside_the_gate() {
         s.tracked_max_m,
         opts.tracker.gate_abs_m
     );
+    // Autopilot velocity (simulated: truth + 0.5 m/s noise) tightens the track further.
+    let with_odometry = FlyOptions {
+        odometry_sigma_mps: Some(0.5),
+        ..opts
+    };
+    let o = flight::summarize(
+        &flight::fly(&table, &frames, &d, &with_odometry).unwrap(),
+        &with_odometry,
+    );
+    println!(
+        "with odometry: tracked CEP50 {:.1} m CEP95 {:.1} m max {:.1} m, coverage {:.1} %",
+        o.tracked.median_m,
+        o.tracked.p95_m,
+        o.tracked_max_m,
+        100.0 * o.tracked_coverage
+    );
+    assert!(o.tracked.median_m < s.tracked.median_m && o.tracked_max_m <= opts.tracker.gate_abs_m);
     // The abstention curve is monotone in coverage.
     assert!(s
         .abstention

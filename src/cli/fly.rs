@@ -50,6 +50,10 @@ pub struct FlyArgs {
     /// Spoil the `--segment` frames with a heavy blur before encoding.
     #[arg(long, requires = "segment")]
     pub blur_segment: bool,
+    /// Feed the tracker the autopilot's velocity, simulated from the trajectory with this
+    /// noise per axis (m/s): dead reckoning through stretches without fixes.
+    #[arg(long)]
+    pub odometry_sigma: Option<f64>,
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
@@ -62,6 +66,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let encoder = open_encoder(&args.model, args.size)?;
     let mut opts = FlyOptions {
         false_fix_m: args.false_fix_m,
+        odometry_sigma_mps: args.odometry_sigma,
         ..FlyOptions::default()
     };
     if let Some(c) = args.min_confidence {

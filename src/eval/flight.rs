@@ -31,7 +31,7 @@ use crate::geo::{haversine_m, GeoPoint};
 use crate::localize::{Fix, Localizer};
 use crate::search::{top_k, QueryBuf, TopK};
 use crate::table::TableView;
-use crate::track::{Calibration, Decision, Estimate, TrackState, Tracker, TrackerConfig};
+use crate::track::{Calibration, Decision, Estimate, Odometry, TrackState, Tracker, TrackerConfig};
 
 /// Matches the localizer sees per frame.
 pub const TOP_K: usize = 16;
@@ -172,6 +172,10 @@ pub struct FlyOptions {
     pub localizer: Localizer,
     /// A fix farther than this from the truth is a false fix, metres.
     pub false_fix_m: f64,
+    /// Simulated autopilot velocity: the true velocity (central difference of the
+    /// trajectory) plus Gaussian noise of this standard deviation per axis, m/s, fused by
+    /// the tracker (see [`Tracker::predict`]). `None`: vision only.
+    pub odometry_sigma_mps: Option<f64>,
 }
 
 impl Default for FlyOptions {
@@ -181,6 +185,7 @@ impl Default for FlyOptions {
             tracker: TrackerConfig::default(),
             localizer: Localizer::default(),
             false_fix_m: 100.0,
+            odometry_sigma_mps: None,
         }
     }
 }
@@ -239,11 +244,29 @@ pub fn fly(
         Tracker::new(opts.tracker).map_err(|e| EvalError::BadInput(format!("tracker: {e}")))?;
     let bad = |e: &dyn std::fmt::Display| EvalError::BadInput(e.to_string());
     let mut out = Vec::with_capacity(frames.len());
-    for (f, d) in frames.iter().zip(descriptors) {
+    let Some(first) = frames.first() else {
+        return Ok(out);
+    };
+    let frame = crate::geo::LocalFrame::new(first.truth);
+    let mut noise = Gauss(0x9e37_79b9_7f4a_7c15);
+    for (i, (f, d)) in frames.iter().zip(descriptors).enumerate() {
+        let odometry = opts.odometry_sigma_mps.and_then(|sigma| {
+            let (a, b) = (
+                &frames[i.saturating_sub(1)],
+                &frames[(i + 1).min(frames.len() - 1)],
+            );
+            let dt = b.time_s - a.time_s;
+            let (pa, pb) = (frame.to_local(a.truth), frame.to_local(b.truth));
+            (dt > 0.0 && sigma > 0.0).then(|| Odometry {
+                east_mps: (pb.east_m - pa.east_m) / dt + sigma * noise.next(),
+                north_mps: (pb.north_m - pa.north_m) / dt + sigma * noise.next(),
+                sigma_mps: sigma,
+            })
+        });
         let q = QueryBuf::prepare(&table, d).map_err(|e| bad(&e))?;
         let full: TopK<TOP_K> = top_k(&table, &q.as_query(), None).map_err(|e| bad(&e))?;
         let raw = opts.localizer.fix(&full).ok();
-        tracker.predict(f.time_s, None).map_err(|e| bad(&e))?;
+        tracker.predict(f.time_s, odometry).map_err(|e| bad(&e))?;
         let window = tracker.search_window();
         let windowed = match window {
             None => raw,
@@ -271,6 +294,24 @@ pub fn fly(
         });
     }
     Ok(out)
+}
+
+/// Deterministic standard normal samples (xorshift64 + Box–Muller) for the simulated
+/// odometry noise.
+struct Gauss(u64);
+
+impl Gauss {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn next(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
 }
 
 /// Fits the confidence → P(correct) calibration on a flight with ground truth: a fix is
