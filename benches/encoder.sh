@@ -2,14 +2,16 @@
 # Encoder speed, one series on the same inputs: tract (`ceusp bench-encoder`) and
 # onnxruntime (`python -m ceusp.bench`), f32 and int8, for the bundled edge model (160²)
 # and a ConvNeXt-T CEUSP at 256² (random weights, same export and int8 recipe), with
-# 1 thread and with all cores. Writes benches/ENCODER.md (medians and ratios).
+# 1 thread and with all cores; tract both as we run it (our graph rewrites,
+# `ceusp_edge::encoder::rewrite`) and stock (`--stock-tract`). Writes benches/ENCODER.md
+# (medians and ratios).
 #
 #   bash benches/encoder.sh            # ~10 min on 2 cores once tract is built
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/ceusp-edge/target}"
 py="${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}/bin/python"
-RUNS="${RUNS:-30}"
+RUNS="${RUNS:-60}"
 out="$CARGO_TARGET_DIR/encoder-bench"
 mkdir -p "$out"
 bash models/setup.sh >/dev/null
@@ -38,8 +40,11 @@ for pair in "bundled 160 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp
     for prec in f32 int8; do
       m=$f32; [ "$prec" = int8 ] && m=$int8
       echo "== $name $prec, $threads thread(s)" >&2
-      "$ceusp" bench-encoder --model "$m" --image "$out/bench_$size.png" --threads "$threads" --runs "$RUNS" \
-        | sed "s/^{/{\"net\":\"$name\",\"precision\":\"$prec\",/" >> "$results"
+      for variant in ours stock; do
+        flag=""; [ "$variant" = stock ] && flag="--stock-tract"
+        "$ceusp" bench-encoder --model "$m" --image "$out/bench_$size.png" --threads "$threads" --runs "$RUNS" $flag \
+          | sed "s/^{/{\"net\":\"$name\",\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$results"
+      done
       PYTHONPATH=models "$py" -m ceusp.bench --onnx "$m" --image "$out/bench_$size.png" --threads "$threads" --runs "$RUNS" \
         | sed "s/^{/{\"net\":\"$name\",\"precision\":\"$prec\",/" >> "$results"
     done
@@ -48,16 +53,20 @@ done
 # Where the time goes: per operator type, one image at a time, the bundled model.
 : > "$out/profile.jsonl"
 for prec in f32 int8; do
-  "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
-    --runs 10 --profile | sed "s/^{/{\"precision\":\"$prec\",/" >> "$out/profile.jsonl"
+  for variant in ours stock; do
+    flag=""; [ "$variant" = stock ] && flag="--stock-tract"
+    "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
+      --runs 10 --profile $flag | sed "s/^{/{\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/profile.jsonl"
+  done
 done
 "$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" "$out/profile.jsonl" > benches/ENCODER.md <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
 cores, cpu = int(sys.argv[2]), sys.argv[3]
-def get(net, prec, rt, threads):
+def get(net, prec, rt, threads, variant="ours"):
     for r in rows:
-        if r["net"] == net and r["precision"] == prec and r["runtime"].startswith(rt) and r["threads"] == threads:
+        if r["net"] == net and r["precision"] == prec and r["runtime"].startswith(rt) and r["threads"] == threads \
+                and (rt != "tract" or r["variant"] == variant):
             # all cores: tract runs one image per thread (throughput), onnxruntime splits one image
             return 1000.0 / r["images_per_s"] if "images_per_s" in r and threads > 1 else r["median_ms"]
 tract_rt = next(r["runtime"] for r in rows if r["runtime"].startswith("tract"))
@@ -66,32 +75,39 @@ print("# Encoder speed: tract vs onnxruntime, f32 vs int8\n")
 print(f"Written by `bash benches/encoder.sh` on {cpu} ({cores} cores). Runtimes: {tract_rt}; {ort_rt}.")
 print("Milliseconds per image. *1 thread*: median latency of one image at a time. "
       f"*{cores} cores*: tract encodes one image per thread, {cores} in flight (1000 / throughput); "
-      f"onnxruntime splits each image over {cores} intra-op threads (median latency).\n")
-print(f"| model | precision | tract, 1 thread | onnxruntime, 1 thread | tract, {cores} cores | onnxruntime, {cores} cores |")
-print("|---|---|---|---|---|---|")
+      f"onnxruntime splits each image over {cores} intra-op threads (median latency). "
+      "*tract*: as `ceusp_edge::encoder` runs it, with our graph rewrites "
+      "(`src/encoder/rewrite.rs`); *stock*: tract's own `into_optimized` (`--stock-tract`).\n")
+print(f"| model | precision | tract, 1 thread | stock tract, 1 thread | onnxruntime, 1 thread "
+      f"| tract, {cores} cores | stock tract, {cores} cores | onnxruntime, {cores} cores |")
+print("|---|---|---|---|---|---|---|---|")
 nets = [("bundled", "bundled edge model (convnext_atto, 160²)"), ("convnext_t", "ConvNeXt-T CEUSP, 256² (random weights)")]
 for net, label in nets:
     for prec in ("f32", "int8"):
-        v = [get(net, prec, rt, t) for t in (1, cores) for rt in ("tract", "onnxruntime")]
-        print(f"| {label} | {prec} | {v[0]:.1f} | {v[1]:.1f} | {v[2]:.1f} | {v[3]:.1f} |")
+        v = [get(net, prec, rt, t, var) for t in (1, cores)
+             for rt, var in (("tract", "ours"), ("tract", "stock"), ("onnxruntime", None))]
+        print(f"| {label} | {prec} | " + " | ".join(f"{x:.1f}" for x in v) + " |")
 print("\n## Ratios\n")
-print("| model | threads | tract int8 / tract f32 (target ≤ 0.67) | tract int8 / onnxruntime int8 | onnxruntime int8 / f32 |")
-print("|---|---|---|---|---|")
+print("| model | threads | tract int8 / tract f32 (target ≤ 0.67) | stock tract int8 / f32 | tract int8 / onnxruntime int8 | onnxruntime int8 / f32 |")
+print("|---|---|---|---|---|---|")
 for net, label in nets:
     for t in (1, cores):
         tf, ti = get(net, "f32", "tract", t), get(net, "int8", "tract", t)
+        sf, si = get(net, "f32", "tract", t, "stock"), get(net, "int8", "tract", t, "stock")
         of, oi = get(net, "f32", "onnxruntime", t), get(net, "int8", "onnxruntime", t)
-        print(f"| {label} | {t} | {ti / tf:.2f} | {ti / oi:.2f} | {oi / of:.2f} |")
-prof = {json.loads(l)["precision"]: json.loads(l) for l in open(sys.argv[4])}
+        print(f"| {label} | {t} | {ti / tf:.2f} | {si / sf:.2f} | {ti / oi:.2f} | {oi / of:.2f} |")
+prof = [json.loads(l) for l in open(sys.argv[4])]
 print("\n## Where the time goes (tract, bundled model, 1 thread)\n")
 print("Per operator type of the optimised plan: nodes and mean ms per image over 10 runs, timed "
       "node by node (`ceusp bench-encoder --profile`; the sum exceeds the plain latency by the "
       "timing overhead).\n")
-for prec in ("f32", "int8"):
-    ops = prof[prec]["ops"]
+for p in prof:
+    ops = p["ops"]
     total = sum(o[2] for o in ops)
-    print(f"**{prec}** ({total:.1f} ms in all): " + "; ".join(f"{o[0]} ×{o[1]} {o[2]:.1f} ms" for o in ops[:8]) + "\n")
-    kern = ", ".join(f"`{k}` ×{n}" for k, n in prof[prec]["matmul_kernels"])
+    name = ("" if p["variant"] == "ours" else "stock tract, ") + p["precision"]
+    print(f"**{name}** ({total:.1f} ms in all; rewrites: {p['rewrites']}): "
+          + "; ".join(f"{o[0]} ×{o[1]} {o[2]:.1f} ms" for o in ops[:8]) + "\n")
+    kern = ", ".join(f"`{k}` ×{n}" for k, n in p["matmul_kernels"])
     print(f"matmul kernels: {kern}\n")
 print("Raw results (one JSON object per run series): `$CARGO_TARGET_DIR/encoder-bench/results.jsonl`, `profile.jsonl`.")
 PY

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use ceusp_edge::encoder::{Encoder, EncoderError, InputContract};
+use ceusp_edge::encoder::{Encoder, EncoderError, InputContract, Rewrites};
 use ceusp_edge::eval::{self, Split, TableCodec};
 use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
 use ceusp_edge::table::{Gallery, TableError, TableView};
@@ -62,6 +62,58 @@ fn encoded(precision: &'static str) -> &'static Encoded {
             gallery: eval::encode_items(&enc, &s.gallery, None, &|_| {}).unwrap(),
         }
     })
+}
+
+/// Our tract graph rewrites (`ceusp_edge::encoder::rewrite`) change how the work is laid
+/// out, not what is computed: against stock tract, the same descriptors (to float
+/// summation order), and each rewrite fires where it should.
+#[test]
+fn graph_rewrites_keep_the_descriptors() {
+    let s = split();
+    for precision in ["f32", "int8"] {
+        let path = model(precision);
+        let contract = InputContract::from_onnx(&path).unwrap();
+        let ours = Encoder::load(&path, contract).unwrap();
+        let stock = Encoder::load_with(&path, contract, Rewrites::NONE).unwrap();
+        let applied = ours.rewrites_applied();
+        println!("{precision}: {applied:?}");
+        assert_eq!(stock.rewrites_applied(), Default::default());
+        if precision == "int8" {
+            // The 24 MLP convs of the 12 ConvNeXt blocks (the RCA's 1×1 convs run on pooled
+            // maps, nothing to merge); the depthwise convs of the three narrow stages.
+            assert!(applied.merged_quantized_einsums >= 24, "{applied:?}");
+            assert!(applied.channels_last_depthwise >= 8, "{applied:?}");
+        } else {
+            assert_eq!(applied.merged_quantized_einsums, 0, "{applied:?}");
+        }
+        // The RCA's spatial max pools over a short inner axis (two of the four branches).
+        assert!(applied.split_reductions >= 2, "{applied:?}");
+        let items: Vec<_> = s
+            .queries
+            .iter()
+            .chain(&s.gallery)
+            .step_by(12)
+            .cloned()
+            .collect();
+        let a = eval::encode_items(&stock, &items, None, &|_| {}).unwrap();
+        let b = eval::encode_items(&ours, &items, None, &|_| {}).unwrap();
+        let worst = a
+            .iter()
+            .zip(&b)
+            .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs()))
+            .fold(0.0f32, f32::max);
+        let cos = eval::centred_cosines(&a, &b);
+        let min_cos = cos.iter().copied().fold(1.0, f64::min);
+        println!(
+            "{precision}: {} images, stock tract vs rewritten: max |Δ| {worst:.2e}, min centred cosine {min_cos:.6}",
+            items.len()
+        );
+        assert!(worst <= 1e-5, "{precision}: max |Δ| {worst}");
+        assert!(
+            min_cos >= 0.999,
+            "{precision}: min centred cosine {min_cos}"
+        );
+    }
 }
 
 #[test]

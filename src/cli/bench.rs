@@ -7,7 +7,7 @@ use std::time::Instant;
 use clap::Args;
 use rayon::prelude::*;
 
-use super::common::open_encoder;
+use ceusp_edge::encoder::{Encoder, InputContract, Rewrites};
 
 /// `ceusp bench-encoder --model M --image P [--threads N] [--runs R]`.
 #[derive(Debug, Args)]
@@ -32,6 +32,10 @@ pub struct BenchArgs {
     /// output, `[name, nodes, ms per image]`, slowest first.
     #[arg(long)]
     pub profile: bool,
+    /// Stock tract: none of our graph rewrites (`ceusp_edge::encoder::rewrite`), to
+    /// measure what they buy.
+    #[arg(long)]
+    pub stock_tract: bool,
 }
 
 fn pick(sorted: &[f64], q: f64) -> f64 {
@@ -40,7 +44,16 @@ fn pick(sorted: &[f64], q: f64) -> f64 {
 
 /// Runs `ceusp bench-encoder`.
 pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let enc = open_encoder(&args.model, None)?;
+    let rewrites = if args.stock_tract {
+        Rewrites::NONE
+    } else {
+        Rewrites::ALL
+    };
+    let enc = Encoder::load_with(
+        &args.model,
+        InputContract::from_onnx(&args.model)?,
+        rewrites,
+    )?;
     let size = enc.contract().size;
     let img = ceusp_edge::encoder::preprocess::load(&args.image)?.to_rgb8();
     if img.dimensions() != (size, size) {
@@ -93,6 +106,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
         "{}",
         serde_json::json!({
             "runtime": format!("tract 0.23.10 ({})", ceusp_edge::encoder::kernel_isa()),
+            "rewrites": format!("{:?}", enc.rewrites_applied()),
             "model": args.model.display().to_string(),
             "threads": threads,
             "runs": runs,

@@ -13,6 +13,9 @@
 //! ```
 
 pub mod preprocess;
+pub mod rewrite;
+
+pub use rewrite::{Applied, Rewrites};
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -218,10 +221,27 @@ impl crate::Error for EncoderError {
 
 type Plan = std::sync::Arc<TypedRunnableModel>;
 
+/// One node of the optimised plan and its time ([`Encoder::profile_nodes`]).
+#[derive(Clone, Debug)]
+pub struct NodeTime {
+    /// The node's name (from the ONNX graph, with tract's suffixes).
+    pub name: String,
+    /// The operator, e.g. `OptMatMul`, `DepthWiseConv`.
+    pub op: String,
+    /// Its first output's type and shape.
+    pub shape: String,
+    /// tract's description of the operator (matmul geometry and kernel, …).
+    pub info: String,
+    /// Mean milliseconds per image.
+    pub ms: f64,
+}
+
 /// A loaded, optimised encoder.
 pub struct Encoder {
     path: PathBuf,
     contract: InputContract,
+    rewrites: Rewrites,
+    applied: Applied,
     single: Plan,
     batched: OnceLock<Result<Plan, String>>,
 }
@@ -261,20 +281,36 @@ pub fn kernel_isa() -> String {
 impl Encoder {
     /// Loads `path`, checks it against `contract`, optimises it for one image.
     pub fn load(path: &Path, contract: InputContract) -> Result<Self, EncoderError> {
+        Self::load_with(path, contract, Rewrites::ALL)
+    }
+
+    /// [`Encoder::load`] with a choice of graph rewrites (to measure what they buy).
+    pub fn load_with(
+        path: &Path,
+        contract: InputContract,
+        rewrites: Rewrites,
+    ) -> Result<Self, EncoderError> {
         avoid_faulty_kernels();
         if !path.is_file() {
             return Err(EncoderError::MissingFile(path.to_path_buf()));
         }
-        let single = Self::plan(path, contract, 1)?;
+        let (single, applied) = Self::plan(path, contract, rewrites, 1)?;
         Ok(Encoder {
             path: path.to_path_buf(),
             contract,
+            rewrites,
+            applied,
             single,
             batched: OnceLock::new(),
         })
     }
 
-    fn plan(path: &Path, c: InputContract, batch: usize) -> Result<Plan, EncoderError> {
+    fn plan(
+        path: &Path,
+        c: InputContract,
+        rewrites: Rewrites,
+        batch: usize,
+    ) -> Result<(Plan, Applied), EncoderError> {
         let model_err = |e: TractError| EncoderError::Model {
             path: path.to_path_buf(),
             message: chain(e),
@@ -305,7 +341,8 @@ impl Encoder {
         model
             .set_input_fact(0, f32::fact([batch, 3, s, s]).into())
             .map_err(model_err)?;
-        let typed = model.into_optimized().map_err(model_err)?;
+        let typed = model.into_typed().map_err(model_err)?;
+        let (typed, applied) = rewrite::into_optimized(typed, rewrites).map_err(model_err)?;
         let out = typed.output_fact(0).map_err(model_err)?;
         let dims: Vec<Option<i64>> = out.shape.iter().map(|d| d.to_i64().ok()).collect();
         if dims != [Some(batch as i64), Some(c.descriptor_dim as i64)] {
@@ -314,7 +351,12 @@ impl Encoder {
                 found: format!("{:?}", out.shape),
             });
         }
-        typed.into_runnable().map_err(model_err)
+        Ok((typed.into_runnable().map_err(model_err)?, applied))
+    }
+
+    /// What our graph rewrites changed in the single-image plan.
+    pub fn rewrites_applied(&self) -> Applied {
+        self.applied
     }
 
     /// The matrix-multiply kernels tract chose for the single-image plan, with how many
@@ -347,6 +389,22 @@ impl Encoder {
         pixels: &[u8],
         runs: usize,
     ) -> Result<Vec<(String, usize, f64)>, EncoderError> {
+        let mut totals = std::collections::BTreeMap::<String, (usize, f64)>::new();
+        for node in self.profile_nodes(pixels, runs)? {
+            let e = totals.entry(node.op).or_default();
+            e.0 += 1;
+            e.1 += node.ms;
+        }
+        let mut out: Vec<(String, usize, f64)> =
+            totals.into_iter().map(|(k, (n, ms))| (k, n, ms)).collect();
+        out.sort_by(|a, b| b.2.total_cmp(&a.2));
+        Ok(out)
+    }
+
+    /// [`Encoder::profile_ops`] node by node, in plan order: each node's name, operator,
+    /// output shape, tract's description (e.g. the matmul geometry and kernel) and mean
+    /// milliseconds per image.
+    pub fn profile_nodes(&self, pixels: &[u8], runs: usize) -> Result<Vec<NodeTime>, EncoderError> {
         use tract_onnx::tract_core::internal::SimpleState;
         let s = self.contract.size;
         let rgb = image::RgbImage::from_raw(s, s, pixels.to_vec()).ok_or_else(|| {
@@ -361,37 +419,43 @@ impl Encoder {
         let tensor =
             Tensor::from_shape(&[1, 3, s as usize, s as usize], &input).map_err(run_err)?;
         let mut state = SimpleState::new(&self.single).map_err(run_err)?;
-        let mut totals = std::collections::BTreeMap::<String, (usize, f64)>::new();
+        let mut ms = vec![0.0f64; self.single.model().nodes().len()];
+        let mut ran = vec![false; ms.len()];
         for run in 0..=runs.max(1) {
-            let mut this_run = std::collections::BTreeMap::<String, (usize, f64)>::new();
             state
                 .run_plan_with_eval(
                     tvec!(tensor.clone().into()),
                     |ctx, op_state, node, inputs| {
                         let t = std::time::Instant::now();
                         let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, inputs);
-                        let e = this_run.entry(node.op.name().to_string()).or_default();
-                        e.0 += 1;
-                        e.1 += t.elapsed().as_secs_f64() * 1e3;
+                        if run > 0 {
+                            ms[node.id] += t.elapsed().as_secs_f64() * 1e3;
+                            ran[node.id] = true;
+                        }
                         out
                     },
                 )
                 .map_err(run_err)?;
-            if run > 0 {
-                for (k, (n, ms)) in this_run {
-                    let e = totals.entry(k).or_default();
-                    e.0 = n;
-                    e.1 += ms;
-                }
-            }
         }
         let runs = runs.max(1) as f64;
-        let mut out: Vec<(String, usize, f64)> = totals
-            .into_iter()
-            .map(|(k, (n, ms))| (k, n, ms / runs))
-            .collect();
-        out.sort_by(|a, b| b.2.total_cmp(&a.2));
-        Ok(out)
+        Ok(self
+            .single
+            .model()
+            .nodes()
+            .iter()
+            .filter(|n| ran[n.id])
+            .map(|n| NodeTime {
+                name: n.name.clone(),
+                op: n.op.name().to_string(),
+                shape: n
+                    .outputs
+                    .first()
+                    .map(|o| format!("{:?}", o.fact))
+                    .unwrap_or_default(),
+                info: n.op.info().map(|v| v.join("; ")).unwrap_or_default(),
+                ms: ms[n.id] / runs,
+            })
+            .collect())
     }
 
     /// The contract the encoder was loaded with.
@@ -435,7 +499,11 @@ impl Encoder {
         let b = self.contract.batch.max(1);
         let plan = self
             .batched
-            .get_or_init(|| Self::plan(&self.path, self.contract, b).map_err(|e| e.to_string()))
+            .get_or_init(|| {
+                Self::plan(&self.path, self.contract, self.rewrites, b)
+                    .map(|(plan, _)| plan)
+                    .map_err(|e| e.to_string())
+            })
             .as_ref()
             .map_err(|m| EncoderError::Run(m.clone()))?;
         let s = self.contract.size as usize;

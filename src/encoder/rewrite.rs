@@ -1,0 +1,363 @@
+//! Graph rewrites applied to the decluttered tract model before code generation: what
+//! makes the int8 encoder run on one matrix multiply per pointwise conv.
+//!
+//! tract lowers a 1×1 convolution to an `EinSum` over `N·C·H·W`. For float einsums its
+//! code generation first merges the two spatial axes (`MergeConsecutiveSameRoleAxes`),
+//! so the matmul runs once with `n = H·W`. That merge only handles two-input einsums; a
+//! quantized einsum has nine inputs (operands, bias, zero points and scales), so the int8
+//! model's pointwise convs ran as one small matmul *per image row* (`n = W`, measured:
+//! 22.8 ms of matmuls per image against 4.9 ms for f32 on the bundled model).
+//!
+//! [`MergeQuantizedSpatialAxes`] does the same merge for quantized einsums: it reshapes
+//! the activation `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and
+//! splits the output back. The arithmetic is unchanged (same integer products, same
+//! requantization), so the descriptors are bit-identical; only the loop structure changes.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+use tract_onnx::tract_core::ops::array::Slice;
+use tract_onnx::tract_core::ops::cnn::Conv;
+use tract_onnx::tract_core::ops::einsum::EinSum;
+use tract_onnx::tract_core::ops::math::max;
+use tract_onnx::tract_core::ops::nn::{DataFormat, Reduce, Reducer};
+use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
+
+/// Which rewrites run. [`crate::encoder::Encoder::load`] uses [`Rewrites::ALL`];
+/// [`Rewrites::NONE`] is stock tract (what the benchmark compares against).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rewrites {
+    /// [`MergeQuantizedSpatialAxes`]: one matmul over `H·W` per quantized 1×1 conv.
+    pub merge_quantized_spatial_axes: bool,
+    /// [`DepthwiseChannelsLast`]: narrow float depthwise convs run channel-last.
+    pub depthwise_channels_last: bool,
+    /// [`SplitSlowReductions`]: the RCA's max pools over a short inner axis.
+    pub split_slow_reductions: bool,
+}
+
+impl Rewrites {
+    /// Every rewrite (the default).
+    pub const ALL: Rewrites = Rewrites {
+        merge_quantized_spatial_axes: true,
+        depthwise_channels_last: true,
+        split_slow_reductions: true,
+    };
+    /// None: tract's `into_optimized` as is.
+    pub const NONE: Rewrites = Rewrites {
+        merge_quantized_spatial_axes: false,
+        depthwise_channels_last: false,
+        split_slow_reductions: false,
+    };
+}
+
+impl Default for Rewrites {
+    fn default() -> Self {
+        Rewrites::ALL
+    }
+}
+
+/// How many nodes each rewrite changed in one model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Applied {
+    /// Quantized einsums now run over merged spatial axes.
+    pub merged_quantized_einsums: usize,
+    /// Depthwise convs now run channel-last.
+    pub channels_last_depthwise: usize,
+    /// Max reductions split into element-wise maxima.
+    pub split_reductions: usize,
+}
+
+/// Declutters `model`, applies the chosen rewrites, then runs tract's code generation:
+/// what `TypedModel::into_optimized` does, with our passes placed just before tract's own
+/// axis merge (before `EinSum` and `Conv` are lowered; a declutter pass would fold the
+/// reshapes back).
+pub fn into_optimized(
+    mut model: TypedModel,
+    rewrites: Rewrites,
+) -> TractResult<(TypedModel, Applied)> {
+    model.declutter()?;
+    let merged = Arc::new(AtomicUsize::new(0));
+    let channels_last = Arc::new(AtomicUsize::new(0));
+    let reductions = Arc::new(AtomicUsize::new(0));
+    let mut codegen = Optimizer::codegen();
+    // Index 0 is constant propagation; tract's own axis merge follows at 1.
+    if rewrites.merge_quantized_spatial_axes {
+        codegen.add_pass(1, Box::new(MergeQuantizedSpatialAxes(merged.clone())));
+    }
+    if rewrites.depthwise_channels_last {
+        codegen.add_pass(1, Box::new(DepthwiseChannelsLast(channels_last.clone())));
+    }
+    if rewrites.split_slow_reductions {
+        codegen.add_pass(1, Box::new(SplitSlowReductions(reductions.clone())));
+    }
+    model.optimize_with_session(&mut codegen.session())?;
+    let applied = Applied {
+        merged_quantized_einsums: merged.load(Ordering::Relaxed),
+        channels_last_depthwise: channels_last.load(Ordering::Relaxed),
+        split_reductions: reductions.load(Ordering::Relaxed),
+    };
+    Ok((model, applied))
+}
+
+/// The optimizer pass (see the module docs); counts the einsums it rewrites.
+#[derive(Clone, Debug, Default)]
+pub struct MergeQuantizedSpatialAxes(pub Arc<AtomicUsize>);
+
+impl TypedPass for MergeQuantizedSpatialAxes {
+    fn reset(&mut self) -> TractResult<()> {
+        Ok(())
+    }
+
+    fn next(
+        &mut self,
+        _session: &mut OptimizerSession,
+        model: &TypedModel,
+    ) -> TractResult<Option<TypedModelPatch>> {
+        for id in model.eval_order()? {
+            let node = model.node(id);
+            let Some(op) = node.op_as::<EinSum>() else {
+                continue;
+            };
+            if let Some(plan) = merge_plan(model, node, op)? {
+                self.0.fetch_add(1, Ordering::Relaxed);
+                return plan.patch(model, node, op).map(Some);
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// Which axes of which operand to merge.
+struct MergePlan {
+    /// The operand (0 or 1) whose consecutive axes are merged.
+    slot: usize,
+    /// Their labels, in order; the first one stays and carries the product.
+    group: Vec<char>,
+}
+
+/// A plan when `node` is a quantized einsum (9 inputs) with two or more non-unit axes
+/// that appear, consecutive and in the same order, in one operand and in the output
+/// only (spatial axes of a pointwise conv).
+fn merge_plan(model: &TypedModel, node: &TypedNode, op: &EinSum) -> TractResult<Option<MergePlan>> {
+    if op.q_params.is_none() || node.inputs.len() != 9 || op.axes.output_count() != 1 {
+        return Ok(None);
+    }
+    for slot in 0..2 {
+        let fact = model.outlet_fact(node.inputs[slot])?;
+        if fact.is_exotic() || fact.rank() != op.axes.rank(InOut::In(slot)) {
+            continue;
+        }
+        let order: Vec<&Axis> = op.axes.axes(InOut::In(slot)).collect();
+        // An axis of this operand only, and of the output, touching no other input.
+        let free = |a: &Axis| {
+            a.inputs[slot].len() == 1
+                && a.outputs[0].len() == 1
+                && (0..node.inputs.len()).all(|i| i == slot || a.inputs[i].is_empty())
+        };
+        let mut i = 0;
+        while i < order.len() {
+            let mut j = i;
+            while j < order.len()
+                && free(order[j])
+                && (j == i || order[j].outputs[0][0] == order[j - 1].outputs[0][0] + 1)
+            {
+                j += 1;
+            }
+            if j - i >= 2 {
+                let non_unit = (i..j).filter(|&p| !fact.shape[p].is_one()).count();
+                if non_unit >= 2 {
+                    let group = order[i..j].iter().map(|a| a.repr).collect();
+                    return Ok(Some(MergePlan { slot, group }));
+                }
+            }
+            i = j.max(i + 1);
+        }
+    }
+    Ok(None)
+}
+
+impl MergePlan {
+    fn patch(
+        &self,
+        model: &TypedModel,
+        node: &TypedNode,
+        op: &EinSum,
+    ) -> TractResult<TypedModelPatch> {
+        let name = &node.name;
+        let in_fact = model.outlet_fact(node.inputs[self.slot])?;
+        let out_fact = model.outlet_fact(OutletId::new(node.id, 0))?;
+        let in_at = op.axes.axis(self.group[0])?.inputs[self.slot][0];
+        let out_at = op.axes.axis(self.group[0])?.outputs[0][0];
+        let n = self.group.len();
+        let in_dims: TVec<TDim> = in_fact.shape.iter().skip(in_at).take(n).cloned().collect();
+        let out_dims: TVec<TDim> = out_fact
+            .shape
+            .iter()
+            .skip(out_at)
+            .take(n)
+            .cloned()
+            .collect();
+        let merged: TDim = in_dims.iter().product();
+
+        let mut patch = TypedModelPatch::new(format!("merge-quantized-spatial-axes {name}"));
+        // A later declutter folds the reshape back into an unlowered einsum: never loop.
+        patch.dont_apply_twice = Some(format!("merge-quantized-spatial-axes {name}"));
+        let mut taps = patch.taps(model, &node.inputs)?;
+        taps[self.slot] = patch.wire_node(
+            format!("{name}.merge_spatial"),
+            AxisOp::Reshape(in_at, in_dims, tvec![merged.clone()]),
+            &[taps[self.slot]],
+        )?[0];
+        let mut axes = op.axes.clone();
+        for &label in &self.group[1..] {
+            axes = axes.remove_axis(label)?;
+        }
+        let merged_op = EinSum {
+            axes,
+            operating_dt: op.operating_dt,
+            q_params: op.q_params,
+        };
+        let wire = patch.wire_node(name, merged_op, &taps)?[0];
+        let wire = patch.wire_node(
+            format!("{name}.split_spatial"),
+            AxisOp::Reshape(out_at, tvec![merged], out_dims),
+            &[wire],
+        )?[0];
+        patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+        Ok(patch)
+    }
+}
+
+/// Runs the float depthwise convolutions that tract left channel-first (`N×C×H×W`)
+/// channel-last instead: transpose in, an `NHWC` conv, transpose back.
+///
+/// tract's declutter moves the float model's ConvNeXt blocks to channel-last, where its
+/// depthwise kernel vectorises over channels. In the int8 model the quantized ops around
+/// each depthwise conv keep it channel-first, where the 7×7 taps over a 10×10 or 5×5 map
+/// are mostly padding: measured 0.58 ms against 0.22 ms channel-last for 160×10×10. The
+/// two transposes cost a copy of the activation each (64 KB there). Only maps narrower
+/// than their channel count are moved: for 40 channels of 40×40 channel-first was faster
+/// (0.5 against 0.9 ms).
+/// Counts the convs it moves.
+#[derive(Clone, Debug, Default)]
+pub struct DepthwiseChannelsLast(pub Arc<AtomicUsize>);
+
+impl TypedPass for DepthwiseChannelsLast {
+    fn reset(&mut self) -> TractResult<()> {
+        Ok(())
+    }
+
+    fn next(
+        &mut self,
+        _session: &mut OptimizerSession,
+        model: &TypedModel,
+    ) -> TractResult<Option<TypedModelPatch>> {
+        for id in model.eval_order()? {
+            let node = model.node(id);
+            let Some(conv) = node.op_as::<Conv>() else {
+                continue;
+            };
+            let fact = model.outlet_fact(node.inputs[0])?;
+            let c = conv.input_channels();
+            let depthwise = conv.group > 1 && conv.group == c && conv.output_channels() == c;
+            if !depthwise
+                || conv.q_params.is_some()
+                || node.inputs.len() != 3
+                || conv.pool_spec.data_format != DataFormat::NCHW
+                || fact.datum_type != f32::datum_type()
+                || fact.rank() != 4
+                // Measured: channel-first is the faster one for 40 channels of 40×40.
+                || fact.shape[3].to_usize().map_or(true, |w| w >= c)
+            {
+                continue;
+            }
+            let name = &node.name;
+            let mut patch = TypedModelPatch::new(format!("depthwise-channels-last {name}"));
+            patch.dont_apply_twice = Some(format!("depthwise-channels-last {name}"));
+            let mut taps = patch.taps(model, &node.inputs)?;
+            taps[0] = patch.wire_node(
+                format!("{name}.to_channels_last"),
+                AxisOp::Move(1, 3),
+                &[taps[0]],
+            )?[0];
+            let mut nhwc = conv.clone();
+            nhwc.pool_spec.data_format = DataFormat::NHWC;
+            let wire = patch.wire_node(name, nhwc, &taps)?[0];
+            let wire = patch.wire_node(
+                format!("{name}.to_channels_first"),
+                AxisOp::Move(3, 1),
+                &[wire],
+            )?[0];
+            patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+            self.0.fetch_add(1, Ordering::Relaxed);
+            return Ok(Some(patch));
+        }
+        Ok(None)
+    }
+}
+
+/// Replaces a float max over one short inner axis (at most [`SHORT_AXIS`] long), which
+/// tract runs on a slow generic path, by a chain of element-wise maxima of its slices
+/// (exact). Measured on the RCA branches' spatial pools over 1×5×5×320: 0.42 ms each,
+/// against 0.009 ms for tract's mean over the same axis.
+///
+/// (Splitting the multi-axis means the same way into one-axis means loops: tract's
+/// declutter fuses consecutive reductions back.)
+#[derive(Clone, Debug, Default)]
+pub struct SplitSlowReductions(pub Arc<AtomicUsize>);
+
+/// The longest axis a max is split along.
+pub const SHORT_AXIS: usize = 16;
+
+impl TypedPass for SplitSlowReductions {
+    fn reset(&mut self) -> TractResult<()> {
+        Ok(())
+    }
+
+    fn next(
+        &mut self,
+        _session: &mut OptimizerSession,
+        model: &TypedModel,
+    ) -> TractResult<Option<TypedModelPatch>> {
+        for id in model.eval_order()? {
+            let node = model.node(id);
+            let Some(reduce) = node.op_as::<Reduce>() else {
+                continue;
+            };
+            let fact = model.outlet_fact(node.inputs[0])?;
+            let (Reducer::Max, &[axis]) = (&reduce.reducer, reduce.axes.as_slice()) else {
+                continue;
+            };
+            let len = fact.shape[axis].to_usize().unwrap_or(0);
+            // The last axis is contiguous: tract's own loop is fine there.
+            if fact.datum_type != f32::datum_type()
+                || node.inputs.len() != 1
+                || !(2..=SHORT_AXIS).contains(&len)
+                || axis + 1 == fact.rank()
+            {
+                continue;
+            }
+            let name = &node.name;
+            let mut patch = TypedModelPatch::new(format!("split-slow-reduction {name}"));
+            patch.dont_apply_twice = Some(format!("split-slow-reduction {name}"));
+            let input = patch.tap_model(model, node.inputs[0])?;
+            let slice = |patch: &mut TypedModelPatch, i: usize| {
+                patch.wire_node(
+                    format!("{name}.slice{i}"),
+                    Slice::new(axis, i, i + 1),
+                    &[input],
+                )
+            };
+            let mut wire = slice(&mut patch, 0)?[0];
+            for i in 1..len {
+                let next = slice(&mut patch, i)?[0];
+                wire = patch.wire_node(format!("{name}.max{i}"), max(), &[wire, next])?[0];
+            }
+            patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+            self.0.fetch_add(1, Ordering::Relaxed);
+            return Ok(Some(patch));
+        }
+        Ok(None)
+    }
+}
