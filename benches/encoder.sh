@@ -50,6 +50,19 @@ for pair in "bundled 160 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp
     done
   done
 done
+# The issue's target on a noisy shared VM: the bundled model at 1 thread, the four tract
+# configurations interleaved over ROUNDS rounds (one series drifts by ±20 % here).
+ROUNDS="${ROUNDS:-7}"
+: > "$out/rounds.jsonl"
+for round in $(seq "$ROUNDS"); do
+  for prec in f32 int8; do
+    for variant in ours stock; do
+      flag=""; [ "$variant" = stock ] && flag="--stock-tract"
+      "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
+        --runs "$RUNS" $flag | sed "s/^{/{\"round\":$round,\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/rounds.jsonl"
+    done
+  done
+done
 # Where the time goes: per operator type, one image at a time, the bundled model.
 : > "$out/profile.jsonl"
 for prec in f32 int8; do
@@ -59,7 +72,7 @@ for prec in f32 int8; do
       --runs 10 --profile $flag | sed "s/^{/{\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/profile.jsonl"
   done
 done
-"$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" "$out/profile.jsonl" > benches/ENCODER.md <<'PY'
+"$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" "$out/profile.jsonl" "$out/rounds.jsonl" > benches/ENCODER.md <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
 cores, cpu = int(sys.argv[2]), sys.argv[3]
@@ -96,6 +109,24 @@ for net, label in nets:
         sf, si = get(net, "f32", "tract", t, "stock"), get(net, "int8", "tract", t, "stock")
         of, oi = get(net, "f32", "onnxruntime", t), get(net, "int8", "onnxruntime", t)
         print(f"| {label} | {t} | {ti / tf:.2f} | {si / sf:.2f} | {ti / oi:.2f} | {oi / of:.2f} |")
+rounds = [json.loads(l) for l in open(sys.argv[5])]
+def med(v):
+    v = sorted(v)
+    return v[len(v) // 2] if len(v) % 2 else (v[len(v) // 2 - 1] + v[len(v) // 2]) / 2
+print("\n## The target, interleaved (bundled model, 1 thread)\n")
+n_rounds = max(r["round"] for r in rounds)
+print(f"The four tract configurations in turn, {n_rounds} rounds of {rounds[0]['runs']} images each; "
+      "median over rounds of each round's median latency (min–max of the round medians), and the "
+      "int8/f32 ratio of each round.\n")
+print("| tract | f32 ms | int8 ms | int8 / f32 (target ≤ 0.67), median (min–max) |")
+print("|---|---|---|---|")
+for variant, label in (("ours", "with our rewrites"), ("stock", "stock")):
+    f = {r["round"]: r["median_ms"] for r in rounds if r["precision"] == "f32" and r["variant"] == variant}
+    q = {r["round"]: r["median_ms"] for r in rounds if r["precision"] == "int8" and r["variant"] == variant}
+    ratio = [q[k] / f[k] for k in f]
+    print(f"| {label} | {med(f.values()):.1f} ({min(f.values()):.1f}–{max(f.values()):.1f}) "
+          f"| {med(q.values()):.1f} ({min(q.values()):.1f}–{max(q.values()):.1f}) "
+          f"| {med(ratio):.2f} ({min(ratio):.2f}–{max(ratio):.2f}) |")
 prof = [json.loads(l) for l in open(sys.argv[4])]
 print("\n## Where the time goes (tract, bundled model, 1 thread)\n")
 print("Per operator type of the optimised plan: nodes and mean ms per image over 10 runs, timed "

@@ -32,6 +32,10 @@ pub struct BenchArgs {
     /// output, `[name, nodes, ms per image]`, slowest first.
     #[arg(long)]
     pub profile: bool,
+    /// Also time each node (one image at a time, `--runs` runs): `"nodes"` in the output,
+    /// `[ms per image, operator, name, output shape, tract's description]`, the N slowest.
+    #[arg(long, value_name = "N")]
+    pub profile_nodes: Option<usize>,
     /// Stock tract: none of our graph rewrites (`ceusp_edge::encoder::rewrite`), to
     /// measure what they buy.
     #[arg(long)]
@@ -102,6 +106,18 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
     } else {
         Vec::new()
     };
+    let nodes: Vec<serde_json::Value> = match args.profile_nodes {
+        Some(n) => {
+            let mut nodes = enc.profile_nodes(raw, runs)?;
+            nodes.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+            nodes
+                .into_iter()
+                .take(n)
+                .map(|t| serde_json::json!([t.ms, t.op, t.name, t.shape, t.info]))
+                .collect()
+        }
+        None => Vec::new(),
+    };
     println!(
         "{}",
         serde_json::json!({
@@ -116,6 +132,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             "images_per_s": (threads * runs) as f64 / wall,
             "matmul_kernels": enc.matmul_kernels(),
             "ops": ops,
+            "nodes": nodes,
         })
     );
     Ok(())

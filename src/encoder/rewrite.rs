@@ -236,9 +236,13 @@ impl MergePlan {
 /// depthwise kernel vectorises over channels. In the int8 model the quantized ops around
 /// each depthwise conv keep it channel-first, where the 7×7 taps over a 10×10 or 5×5 map
 /// are mostly padding: measured 0.58 ms against 0.22 ms channel-last for 160×10×10. The
-/// two transposes cost a copy of the activation each (64 KB there). Only maps narrower
-/// than their channel count are moved: for 40 channels of 40×40 channel-first was faster
-/// (0.5 against 0.9 ms).
+/// two transposes cost a copy of the activation each (64 KB there).
+///
+/// Only small, narrow maps are moved ([`channels_last_pays`]). Measured per element
+/// (7×7 taps), tract's channel-last kernel costs 12–17 ns whatever the map, its
+/// channel-first one 5 ns at W = 64, 8 at 32–40, 15 at 16, 20 at 20, 33–44 at 5–10: on
+/// ConvNeXt-T at 256² moving the 64×64×96 stage made it 3× slower (6.7 against 2.1 ms).
+///
 /// Counts the convs it moves.
 #[derive(Clone, Debug, Default)]
 pub struct DepthwiseChannelsLast(pub Arc<AtomicUsize>);
@@ -267,8 +271,7 @@ impl TypedPass for DepthwiseChannelsLast {
                 || conv.pool_spec.data_format != DataFormat::NCHW
                 || fact.datum_type != f32::datum_type()
                 || fact.rank() != 4
-                // Measured: channel-first is the faster one for 40 channels of 40×40.
-                || fact.shape[3].to_usize().map_or(true, |w| w >= c)
+                || !channels_last_pays(&fact.shape)
             {
                 continue;
             }
@@ -294,6 +297,17 @@ impl TypedPass for DepthwiseChannelsLast {
             return Ok(Some(patch));
         }
         Ok(None)
+    }
+}
+
+/// Whether an `N×C×H×W` depthwise conv is worth running channel-last: rows of at most 20
+/// and at most 64 Ki elements per image (so the two transposes stay cheap; at 16×16×384
+/// the kernels are even and the transposes would cost more than they save).
+pub fn channels_last_pays(shape: &ShapeFact) -> bool {
+    let dims: Vec<Option<usize>> = shape.iter().map(|d| d.to_usize().ok()).collect();
+    match dims.as_slice() {
+        [_, Some(c), Some(h), Some(w)] => *w <= 20 && c * h * w <= 65_536,
+        _ => false,
     }
 }
 
