@@ -407,12 +407,7 @@ impl Encoder {
     pub fn profile_nodes(&self, pixels: &[u8], runs: usize) -> Result<Vec<NodeTime>, EncoderError> {
         use tract_onnx::tract_core::internal::SimpleState;
         let s = self.contract.size;
-        let rgb = image::RgbImage::from_raw(s, s, pixels.to_vec()).ok_or_else(|| {
-            EncoderError::InputShape {
-                expected: format!("{} bytes ({s}×{s} RGB)", 3 * s * s),
-                found: format!("{} bytes", pixels.len()),
-            }
-        })?;
+        let rgb = self.rgb_image(pixels)?;
         let mut input = Vec::new();
         preprocess::push_tensor(&rgb, &mut input);
         let run_err = |e: TractError| EncoderError::Run(chain(e));
@@ -475,14 +470,16 @@ impl Encoder {
 
     /// Descriptor of pixels already resized to S×S (row-major RGB, `3·S·S` bytes).
     pub fn encode_rgb8(&self, pixels: &[u8]) -> Result<Vec<f32>, EncoderError> {
+        self.encode_one(&self.rgb_image(pixels)?)
+    }
+
+    /// `3·S·S` row-major RGB bytes as an image, or the typed size error.
+    fn rgb_image(&self, pixels: &[u8]) -> Result<image::RgbImage, EncoderError> {
         let s = self.contract.size;
-        let rgb = image::RgbImage::from_raw(s, s, pixels.to_vec()).ok_or_else(|| {
-            EncoderError::InputShape {
-                expected: format!("{} bytes ({s}×{s} RGB)", 3 * s * s),
-                found: format!("{} bytes", pixels.len()),
-            }
-        })?;
-        self.encode_one(&rgb)
+        image::RgbImage::from_raw(s, s, pixels.to_vec()).ok_or_else(|| EncoderError::InputShape {
+            expected: format!("{} bytes ({s}×{s} RGB)", 3 * s * s),
+            found: format!("{} bytes", pixels.len()),
+        })
     }
 
     /// One S×S image through the single-image plan.
