@@ -8,7 +8,7 @@
 //! model's pointwise convs ran as one small matmul *per image row* (`n = W`, measured:
 //! 22.8 ms of matmuls per image against 4.9 ms for f32 on the bundled model).
 //!
-//! [`MergeQuantizedSpatialAxes`] does the same merge for quantized einsums: it reshapes
+//! [`merge_quantized_spatial_axes`] does the same merge for quantized einsums: it reshapes
 //! the activation `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and
 //! splits the output back. The arithmetic is unchanged (same integer products, same
 //! requantization), so the descriptors are bit-identical; only the loop structure changes.
@@ -28,11 +28,11 @@ use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
 /// [`Rewrites::NONE`] is stock tract (what the benchmark compares against).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Rewrites {
-    /// [`MergeQuantizedSpatialAxes`]: one matmul over `H·W` per quantized 1×1 conv.
+    /// [`merge_quantized_spatial_axes`]: one matmul over `H·W` per quantized 1×1 conv.
     pub merge_quantized_spatial_axes: bool,
-    /// [`DepthwiseChannelsLast`]: narrow float depthwise convs run channel-last.
+    /// [`depthwise_channels_last`]: narrow float depthwise convs run channel-last.
     pub depthwise_channels_last: bool,
-    /// [`SplitSlowReductions`]: the RCA's max pools over a short inner axis.
+    /// [`split_slow_reduction`]: the RCA's max pools over a short inner axis.
     pub split_slow_reductions: bool,
 }
 
@@ -77,20 +77,25 @@ pub fn into_optimized(
     rewrites: Rewrites,
 ) -> TractResult<(TypedModel, Applied)> {
     model.declutter()?;
-    let merged = Arc::new(AtomicUsize::new(0));
-    let channels_last = Arc::new(AtomicUsize::new(0));
-    let reductions = Arc::new(AtomicUsize::new(0));
     let mut codegen = Optimizer::codegen();
-    // Index 0 is constant propagation; tract's own axis merge follows at 1.
-    if rewrites.merge_quantized_spatial_axes {
-        codegen.add_pass(1, Box::new(MergeQuantizedSpatialAxes(merged.clone())));
-    }
-    if rewrites.depthwise_channels_last {
-        codegen.add_pass(1, Box::new(DepthwiseChannelsLast(channels_last.clone())));
-    }
-    if rewrites.split_slow_reductions {
-        codegen.add_pass(1, Box::new(SplitSlowReductions(reductions.clone())));
-    }
+    let mut add = |on: bool, rule: Rule| {
+        let pass = RulePass {
+            rule,
+            applied: Arc::new(AtomicUsize::new(0)),
+        };
+        let applied = pass.applied.clone();
+        if on {
+            // Index 0 is constant propagation; tract's own axis merge follows at 1.
+            codegen.add_pass(1, Box::new(pass));
+        }
+        applied
+    };
+    let merged = add(
+        rewrites.merge_quantized_spatial_axes,
+        merge_quantized_spatial_axes,
+    );
+    let channels_last = add(rewrites.depthwise_channels_last, depthwise_channels_last);
+    let reductions = add(rewrites.split_slow_reductions, split_slow_reduction);
     model.optimize_with_session(&mut codegen.session())?;
     let applied = Applied {
         merged_quantized_einsums: merged.load(Ordering::Relaxed),
@@ -100,11 +105,19 @@ pub fn into_optimized(
     Ok((model, applied))
 }
 
-/// The optimizer pass (see the module docs); counts the einsums it rewrites.
-#[derive(Clone, Debug, Default)]
-pub struct MergeQuantizedSpatialAxes(pub Arc<AtomicUsize>);
+/// One rewrite: the patch for one node, or `None` to leave the node as it is.
+type Rule = fn(&TypedModel, &TypedNode) -> TractResult<Option<TypedModelPatch>>;
 
-impl TypedPass for MergeQuantizedSpatialAxes {
+/// A [`Rule`] as an optimizer pass: patches the first node (in evaluation order) the
+/// rule takes, counting the patches. Each rule's patch comes from [`patch_once`], so a
+/// later declutter that undoes it cannot make the optimizer loop.
+#[derive(Clone, Debug)]
+struct RulePass {
+    rule: Rule,
+    applied: Arc<AtomicUsize>,
+}
+
+impl TypedPass for RulePass {
     fn reset(&mut self) -> TractResult<()> {
         Ok(())
     }
@@ -115,16 +128,35 @@ impl TypedPass for MergeQuantizedSpatialAxes {
         model: &TypedModel,
     ) -> TractResult<Option<TypedModelPatch>> {
         for id in model.eval_order()? {
-            let node = model.node(id);
-            let Some(op) = node.op_as::<EinSum>() else {
-                continue;
-            };
-            if let Some(plan) = merge_plan(model, node, op)? {
-                self.0.fetch_add(1, Ordering::Relaxed);
-                return plan.patch(model, node, op).map(Some);
+            if let Some(patch) = (self.rule)(model, model.node(id))? {
+                self.applied.fetch_add(1, Ordering::Relaxed);
+                return Ok(Some(patch));
             }
         }
         Ok(None)
+    }
+}
+
+/// An empty patch named for the rule and the node, marked so the optimizer applies it at
+/// most once: a later declutter may fold our reshapes and transposes back.
+fn patch_once(rule: &str, node: &str) -> TypedModelPatch {
+    let name = format!("{rule} {node}");
+    let mut patch = TypedModelPatch::new(name.clone());
+    patch.dont_apply_twice = Some(name);
+    patch
+}
+
+/// The rule of the module docs: a quantized einsum over merged spatial axes.
+fn merge_quantized_spatial_axes(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(op) = node.op_as::<EinSum>() else {
+        return Ok(None);
+    };
+    match merge_plan(model, node, op)? {
+        Some(plan) => plan.patch(model, node, op).map(Some),
+        None => Ok(None),
     }
 }
 
@@ -200,9 +232,7 @@ impl MergePlan {
             .collect();
         let merged: TDim = in_dims.iter().product();
 
-        let mut patch = TypedModelPatch::new(format!("merge-quantized-spatial-axes {name}"));
-        // A later declutter folds the reshape back into an unlowered einsum: never loop.
-        patch.dont_apply_twice = Some(format!("merge-quantized-spatial-axes {name}"));
+        let mut patch = patch_once("merge-quantized-spatial-axes", name);
         let mut taps = patch.taps(model, &node.inputs)?;
         taps[self.slot] = patch.wire_node(
             format!("{name}.merge_spatial"),
@@ -242,62 +272,44 @@ impl MergePlan {
 /// (7×7 taps), tract's channel-last kernel costs 12–17 ns whatever the map, its
 /// channel-first one 5 ns at W = 64, 8 at 32–40, 15 at 16, 20 at 20, 33–44 at 5–10: on
 /// ConvNeXt-T at 256² moving the 64×64×96 stage made it 3× slower (6.7 against 2.1 ms).
-///
-/// Counts the convs it moves.
-#[derive(Clone, Debug, Default)]
-pub struct DepthwiseChannelsLast(pub Arc<AtomicUsize>);
-
-impl TypedPass for DepthwiseChannelsLast {
-    fn reset(&mut self) -> TractResult<()> {
-        Ok(())
+fn depthwise_channels_last(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let c = conv.input_channels();
+    let depthwise = conv.group > 1 && conv.group == c && conv.output_channels() == c;
+    if !depthwise
+        || conv.q_params.is_some()
+        || node.inputs.len() != 3
+        || conv.pool_spec.data_format != DataFormat::NCHW
+        || fact.datum_type != f32::datum_type()
+        || fact.rank() != 4
+        || !channels_last_pays(&fact.shape)
+    {
+        return Ok(None);
     }
-
-    fn next(
-        &mut self,
-        _session: &mut OptimizerSession,
-        model: &TypedModel,
-    ) -> TractResult<Option<TypedModelPatch>> {
-        for id in model.eval_order()? {
-            let node = model.node(id);
-            let Some(conv) = node.op_as::<Conv>() else {
-                continue;
-            };
-            let fact = model.outlet_fact(node.inputs[0])?;
-            let c = conv.input_channels();
-            let depthwise = conv.group > 1 && conv.group == c && conv.output_channels() == c;
-            if !depthwise
-                || conv.q_params.is_some()
-                || node.inputs.len() != 3
-                || conv.pool_spec.data_format != DataFormat::NCHW
-                || fact.datum_type != f32::datum_type()
-                || fact.rank() != 4
-                || !channels_last_pays(&fact.shape)
-            {
-                continue;
-            }
-            let name = &node.name;
-            let mut patch = TypedModelPatch::new(format!("depthwise-channels-last {name}"));
-            patch.dont_apply_twice = Some(format!("depthwise-channels-last {name}"));
-            let mut taps = patch.taps(model, &node.inputs)?;
-            taps[0] = patch.wire_node(
-                format!("{name}.to_channels_last"),
-                AxisOp::Move(1, 3),
-                &[taps[0]],
-            )?[0];
-            let mut nhwc = conv.clone();
-            nhwc.pool_spec.data_format = DataFormat::NHWC;
-            let wire = patch.wire_node(name, nhwc, &taps)?[0];
-            let wire = patch.wire_node(
-                format!("{name}.to_channels_first"),
-                AxisOp::Move(3, 1),
-                &[wire],
-            )?[0];
-            patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-            self.0.fetch_add(1, Ordering::Relaxed);
-            return Ok(Some(patch));
-        }
-        Ok(None)
-    }
+    let name = &node.name;
+    let mut patch = patch_once("depthwise-channels-last", name);
+    let mut taps = patch.taps(model, &node.inputs)?;
+    taps[0] = patch.wire_node(
+        format!("{name}.to_channels_last"),
+        AxisOp::Move(1, 3),
+        &[taps[0]],
+    )?[0];
+    let mut nhwc = conv.clone();
+    nhwc.pool_spec.data_format = DataFormat::NHWC;
+    let wire = patch.wire_node(name, nhwc, &taps)?[0];
+    let wire = patch.wire_node(
+        format!("{name}.to_channels_first"),
+        AxisOp::Move(3, 1),
+        &[wire],
+    )?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
 }
 
 /// Whether an `N×C×H×W` depthwise conv is worth running channel-last: rows of at most 20
@@ -311,6 +323,9 @@ pub fn channels_last_pays(shape: &ShapeFact) -> bool {
     }
 }
 
+/// The longest axis a max is split along ([`split_slow_reduction`]).
+pub const SHORT_AXIS: usize = 16;
+
 /// Replaces a float max over one short inner axis (at most [`SHORT_AXIS`] long), which
 /// tract runs on a slow generic path, by a chain of element-wise maxima of its slices
 /// (exact). Measured on the RCA branches' spatial pools over 1×5×5×320: 0.42 ms each,
@@ -318,60 +333,41 @@ pub fn channels_last_pays(shape: &ShapeFact) -> bool {
 ///
 /// (Splitting the multi-axis means the same way into one-axis means loops: tract's
 /// declutter fuses consecutive reductions back.)
-#[derive(Clone, Debug, Default)]
-pub struct SplitSlowReductions(pub Arc<AtomicUsize>);
-
-/// The longest axis a max is split along.
-pub const SHORT_AXIS: usize = 16;
-
-impl TypedPass for SplitSlowReductions {
-    fn reset(&mut self) -> TractResult<()> {
-        Ok(())
+fn split_slow_reduction(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(reduce) = node.op_as::<Reduce>() else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let (Reducer::Max, &[axis]) = (&reduce.reducer, reduce.axes.as_slice()) else {
+        return Ok(None);
+    };
+    let len = fact.shape[axis].to_usize().unwrap_or(0);
+    // The last axis is contiguous: tract's own loop is fine there.
+    if fact.datum_type != f32::datum_type()
+        || node.inputs.len() != 1
+        || !(2..=SHORT_AXIS).contains(&len)
+        || axis + 1 == fact.rank()
+    {
+        return Ok(None);
     }
-
-    fn next(
-        &mut self,
-        _session: &mut OptimizerSession,
-        model: &TypedModel,
-    ) -> TractResult<Option<TypedModelPatch>> {
-        for id in model.eval_order()? {
-            let node = model.node(id);
-            let Some(reduce) = node.op_as::<Reduce>() else {
-                continue;
-            };
-            let fact = model.outlet_fact(node.inputs[0])?;
-            let (Reducer::Max, &[axis]) = (&reduce.reducer, reduce.axes.as_slice()) else {
-                continue;
-            };
-            let len = fact.shape[axis].to_usize().unwrap_or(0);
-            // The last axis is contiguous: tract's own loop is fine there.
-            if fact.datum_type != f32::datum_type()
-                || node.inputs.len() != 1
-                || !(2..=SHORT_AXIS).contains(&len)
-                || axis + 1 == fact.rank()
-            {
-                continue;
-            }
-            let name = &node.name;
-            let mut patch = TypedModelPatch::new(format!("split-slow-reduction {name}"));
-            patch.dont_apply_twice = Some(format!("split-slow-reduction {name}"));
-            let input = patch.tap_model(model, node.inputs[0])?;
-            let slice = |patch: &mut TypedModelPatch, i: usize| {
-                patch.wire_node(
-                    format!("{name}.slice{i}"),
-                    Slice::new(axis, i, i + 1),
-                    &[input],
-                )
-            };
-            let mut wire = slice(&mut patch, 0)?[0];
-            for i in 1..len {
-                let next = slice(&mut patch, i)?[0];
-                wire = patch.wire_node(format!("{name}.max{i}"), max(), &[wire, next])?[0];
-            }
-            patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-            self.0.fetch_add(1, Ordering::Relaxed);
-            return Ok(Some(patch));
-        }
-        Ok(None)
+    let name = &node.name;
+    let mut patch = patch_once("split-slow-reduction", name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let slice = |patch: &mut TypedModelPatch, i: usize| {
+        patch.wire_node(
+            format!("{name}.slice{i}"),
+            Slice::new(axis, i, i + 1),
+            &[input],
+        )
+    };
+    let mut wire = slice(&mut patch, 0)?[0];
+    for i in 1..len {
+        let next = slice(&mut patch, i)?[0];
+        wire = patch.wire_node(format!("{name}.max{i}"), max(), &[wire, next])?[0];
     }
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
 }
