@@ -22,11 +22,10 @@
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use rayon::prelude::*;
 use serde::Serialize;
 
 use super::{percentile, EvalError};
-use crate::encoder::{preprocess, Encoder};
+use crate::encoder::Encoder;
 use crate::geo::{haversine_m, GeoPoint};
 use crate::localize::{Fix, Localizer};
 use crate::search::{top_k, QueryBuf, TopK};
@@ -146,21 +145,19 @@ pub fn encode_frames(
     spoil: Option<Range<usize>>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<Vec<f32>>, EvalError> {
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let size = encoder.contract().size;
-    frames
-        .par_iter()
-        .map(|f| {
-            let img = preprocess::load(&f.path)?;
-            let mut rgb = preprocess::rgb_resized(&img, size);
+    super::encode_files(
+        encoder,
+        frames,
+        |f| &f.path,
+        |f, rgb| {
             if spoil.as_ref().is_some_and(|r| r.contains(&f.index)) {
-                rgb = image::imageops::blur(&rgb, SPOIL_BLUR_SIGMA);
+                image::imageops::blur(&rgb, SPOIL_BLUR_SIGMA)
+            } else {
+                rgb
             }
-            let d = encoder.encode_rgb8(rgb.as_raw())?;
-            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-            Ok(d)
-        })
-        .collect()
+        },
+        progress,
+    )
 }
 
 /// How a flight is localized and scored.
@@ -507,49 +504,29 @@ mod tests {
             Err(EvalError::BadCsv { .. })
         ));
         std::fs::write(dir.join("a.jpg"), b"x").unwrap();
-        let head = "frame,time_s,lat,lon,file\n";
-        std::fs::write(
-            dir.join("trajectory.csv"),
-            format!("{head}0,0,30.1,120.1,a.jpg\n1,nan,30.1,120.1,a.jpg\n"),
-        )
-        .unwrap();
+        // The trajectory with these rows under the header, read back.
+        let with_rows = |rows: &str| {
+            let csv = format!("frame,time_s,lat,lon,file\n{rows}");
+            std::fs::write(dir.join("trajectory.csv"), csv).unwrap();
+            read_trajectory(&dir)
+        };
         assert!(matches!(
-            read_trajectory(&dir),
+            with_rows("0,0,30.1,120.1,a.jpg\n1,nan,30.1,120.1,a.jpg\n"),
             Err(EvalError::BadCsv { line: 3, .. })
         ));
-        std::fs::write(
-            dir.join("trajectory.csv"),
-            format!("{head}0,1,30.1,120.1,a.jpg\n1,0,30.1,120.1,a.jpg\n"),
-        )
-        .unwrap();
         assert!(matches!(
-            read_trajectory(&dir),
+            with_rows("0,1,30.1,120.1,a.jpg\n1,0,30.1,120.1,a.jpg\n"),
             Err(EvalError::BadCsv { line: 3, .. })
         ));
-        std::fs::write(
-            dir.join("trajectory.csv"),
-            format!("{head}0,0,30.1,120.1,missing.jpg\n"),
-        )
-        .unwrap();
         assert!(matches!(
-            read_trajectory(&dir),
+            with_rows("0,0,30.1,120.1,missing.jpg\n"),
             Err(EvalError::MissingFile(_))
         ));
-        std::fs::write(
-            dir.join("trajectory.csv"),
-            format!("{head}0,0,95,120.1,a.jpg\n"),
-        )
-        .unwrap();
         assert!(matches!(
-            read_trajectory(&dir),
+            with_rows("0,0,95,120.1,a.jpg\n"),
             Err(EvalError::BadCsv { .. })
         ));
-        std::fs::write(
-            dir.join("trajectory.csv"),
-            format!("{head}0,0,30.1,120.1,a.jpg\n"),
-        )
-        .unwrap();
-        assert_eq!(read_trajectory(&dir).unwrap().len(), 1);
+        assert_eq!(with_rows("0,0,30.1,120.1,a.jpg\n").unwrap().len(), 1);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

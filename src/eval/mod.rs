@@ -137,16 +137,37 @@ pub fn encode_items(
     shift: Option<Shift>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<Vec<f32>>, EvalError> {
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let size = encoder.contract().size;
-    items
-        .par_iter()
-        .map(|it| {
-            let img = preprocess::load(&it.path)?;
-            let mut rgb = preprocess::rgb_resized(&img, size);
+    encode_files(
+        encoder,
+        items,
+        |it| &it.path,
+        |_, mut rgb| {
             if let Some(s) = shift {
                 s.apply(&mut rgb);
             }
+            rgb
+        },
+        progress,
+    )
+}
+
+/// The one encoding loop of the evaluations: for each element, its file (`path`) is
+/// loaded, resized to the model's input, altered by `edit` (a shift, a blur) and encoded;
+/// both cores in parallel, results in order. `progress` gets the count done so far.
+pub(crate) fn encode_files<T: Sync>(
+    encoder: &Encoder,
+    elements: &[T],
+    path: impl Fn(&T) -> &std::path::Path + Sync,
+    edit: impl Fn(&T, image::RgbImage) -> image::RgbImage + Sync,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Vec<f32>>, EvalError> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let size = encoder.contract().size;
+    elements
+        .par_iter()
+        .map(|e| {
+            let img = preprocess::load(path(e))?;
+            let rgb = edit(e, preprocess::rgb_resized(&img, size));
             let d = encoder.encode_rgb8(rgb.as_raw())?;
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             Ok(d)
