@@ -147,7 +147,7 @@ fn patch_once(rule: &str, node: &str) -> TypedModelPatch {
 }
 
 /// The rule of the module docs: a quantized einsum over merged spatial axes.
-fn merge_quantized_spatial_axes(
+pub fn merge_quantized_spatial_axes(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
@@ -272,7 +272,7 @@ impl MergePlan {
 /// (7×7 taps), tract's channel-last kernel costs 12–17 ns whatever the map, its
 /// channel-first one 5 ns at W = 64, 8 at 32–40, 15 at 16, 20 at 20, 33–44 at 5–10: on
 /// ConvNeXt-T at 256² moving the 64×64×96 stage made it 3× slower (6.7 against 2.1 ms).
-fn depthwise_channels_last(
+pub fn depthwise_channels_last(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
@@ -333,7 +333,7 @@ pub const SHORT_AXIS: usize = 16;
 ///
 /// (Splitting the multi-axis means the same way into one-axis means loops: tract's
 /// declutter fuses consecutive reductions back.)
-fn split_slow_reduction(
+pub fn split_slow_reduction(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
