@@ -50,14 +50,15 @@ for pair in "bundled 160 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp
     done
   done
 done
-# The issue's target on a noisy shared VM: the bundled model at 1 thread, the four tract
-# configurations interleaved over ROUNDS rounds (one series drifts by ±20 % here).
+# The issue's target on a noisy shared VM: the bundled model at 1 thread, the six tract
+# configurations interleaved over ROUNDS rounds (one series drifts by ±20 % here): ours,
+# ours without the native kernels (`--no-native-kernels`), stock.
 ROUNDS="${ROUNDS:-7}"
 : > "$out/rounds.jsonl"
 for round in $(seq "$ROUNDS"); do
   for prec in f32 int8; do
-    for variant in ours stock; do
-      flag=""; [ "$variant" = stock ] && flag="--stock-tract"
+    for variant in ours layout stock; do
+      flag=""; [ "$variant" = stock ] && flag="--stock-tract"; [ "$variant" = layout ] && flag="--no-native-kernels"
       "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
         --runs "$RUNS" $flag | sed "s/^{/{\"round\":$round,\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/rounds.jsonl"
     done
@@ -90,7 +91,9 @@ print("Milliseconds per image. *1 thread*: median latency of one image at a time
       f"*{cores} cores*: tract encodes one image per thread, {cores} in flight (1000 / throughput); "
       f"onnxruntime splits each image over {cores} intra-op threads (median latency). "
       "*tract*: as `ceusp_edge::encoder` runs it, with our graph rewrites "
-      "(`src/encoder/rewrite.rs`); *stock*: tract's own `into_optimized` (`--stock-tract`).\n")
+      "(`src/encoder/rewrite.rs`) and native kernels (depthwise conv, quantizer: "
+      "`src/encoder/depthwise.rs`, `quantize.rs`); *stock*: tract's own `into_optimized` "
+      "(`--stock-tract`).\n")
 print(f"| model | precision | tract, 1 thread | stock tract, 1 thread | onnxruntime, 1 thread "
       f"| tract, {cores} cores | stock tract, {cores} cores | onnxruntime, {cores} cores |")
 print("|---|---|---|---|---|---|---|---|")
@@ -115,12 +118,14 @@ def med(v):
     return v[len(v) // 2] if len(v) % 2 else (v[len(v) // 2 - 1] + v[len(v) // 2]) / 2
 print("\n## The target, interleaved (bundled model, 1 thread)\n")
 n_rounds = max(r["round"] for r in rounds)
-print(f"The four tract configurations in turn, {n_rounds} rounds of {rounds[0]['runs']} images each; "
+print(f"The six tract configurations in turn, {n_rounds} rounds of {rounds[0]['runs']} images each; "
       "median over rounds of each round's median latency (min–max of the round medians), and the "
       "int8/f32 ratio of each round.\n")
 print("| tract | f32 ms | int8 ms | int8 / f32 (target ≤ 0.67), median (min–max) |")
 print("|---|---|---|---|")
-for variant, label in (("ours", "with our rewrites"), ("stock", "stock")):
+for variant, label in (("ours", "with our rewrites and native kernels"),
+                       ("layout", "our rewrites, tract's own kernels (`--no-native-kernels`)"),
+                       ("stock", "stock")):
     f = {r["round"]: r["median_ms"] for r in rounds if r["precision"] == "f32" and r["variant"] == variant}
     q = {r["round"]: r["median_ms"] for r in rounds if r["precision"] == "int8" and r["variant"] == variant}
     ratio = [q[k] / f[k] for k in f]

@@ -154,7 +154,7 @@ pub fn dot_i8(a: &[i8], b: &[i8]) -> Result<i32, DescriptorError> {
 
 /// The hot loop. Callers guarantee equal lengths ≤ [`MAX_DIM`] (a shorter `b` would
 /// silently truncate, never panic). Written so LLVM vectorises it (`pmaddwd` on x86).
-#[inline]
+#[inline(always)]
 pub(crate) fn dot_i8_same_len(a: &[i8], b: &[i8]) -> i32 {
     a.iter().zip(b).map(|(&x, &y)| x as i32 * y as i32).sum()
 }

@@ -45,7 +45,9 @@
 //!   table of any codec, score), used by `ceusp eval` / `ceusp report` and the host tests.
 //! - `cli`: the `ceusp` command-line tool.
 #![cfg_attr(not(feature = "std"), no_std)]
-#![forbid(unsafe_code)]
+// Denied everywhere; the one exception is the encoder's depthwise kernel (std + tract
+// only), which calls its AVX-512 / AVX2 variants after run-time feature detection.
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 #[cfg(all(feature = "sim", not(feature = "std")))]

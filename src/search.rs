@@ -303,13 +303,29 @@ pub fn top_k<G: Gallery + ?Sized, const K: usize>(
         });
     }
     let window = window.map(WindowTest::new).transpose()?;
-    let mut top: TopK<K> = heapless::Vec::new();
     if K == 0 {
+        return Ok(heapless::Vec::new());
+    }
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(top) = simd::scan_wide(gallery, query, window.as_ref()) {
         return Ok(top);
     }
+    Ok(scan(gallery, query, window.as_ref()))
+}
+
+/// The scan itself, inlined into each instruction-set variant: with `std` on x86-64 the
+/// int8 dot product is compiled for AVX-512BW or AVX2 as well (picked at run time; the
+/// baseline's SSE2 widens 8 lanes at a time), elsewhere for the build's target.
+#[inline(always)]
+fn scan<G: Gallery + ?Sized, const K: usize>(
+    gallery: &G,
+    query: &Query<'_>,
+    window: Option<&WindowTest>,
+) -> TopK<K> {
+    let mut top: TopK<K> = heapless::Vec::new();
     for i in 0..gallery.len() {
         let Some(e) = gallery.entry(i) else { break };
-        if let Some(w) = &window {
+        if let Some(w) = window {
             if !w.contains(e.position) {
                 continue;
             }
@@ -325,7 +341,50 @@ pub fn top_k<G: Gallery + ?Sized, const K: usize>(
         };
         insert(&mut top, m);
     }
-    Ok(top)
+    top
+}
+
+/// [`scan`] compiled for wider vectors; `unsafe` only because calling a
+/// target-feature function is, after the CPU reported the feature.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[allow(unsafe_code)]
+mod simd {
+    use super::{scan, Gallery, Query, TopK, WindowTest};
+
+    /// The scan on the widest of AVX-512BW and AVX2 this CPU has, or `None`.
+    pub(super) fn scan_wide<G: Gallery + ?Sized, const K: usize>(
+        gallery: &G,
+        query: &Query<'_>,
+        window: Option<&WindowTest>,
+    ) -> Option<TopK<K>> {
+        if std::is_x86_feature_detected!("avx512bw") {
+            // SAFETY: the CPU has AVX-512BW.
+            return Some(unsafe { scan_avx512bw(gallery, query, window) });
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            return Some(unsafe { scan_avx2(gallery, query, window) });
+        }
+        None
+    }
+
+    #[target_feature(enable = "avx512bw")]
+    fn scan_avx512bw<G: Gallery + ?Sized, const K: usize>(
+        gallery: &G,
+        query: &Query<'_>,
+        window: Option<&WindowTest>,
+    ) -> TopK<K> {
+        scan(gallery, query, window)
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn scan_avx2<G: Gallery + ?Sized, const K: usize>(
+        gallery: &G,
+        query: &Query<'_>,
+        window: Option<&WindowTest>,
+    ) -> TopK<K> {
+        scan(gallery, query, window)
+    }
 }
 
 /// Inserts `m` keeping `top` sorted by score (desc), earlier entries first on ties.

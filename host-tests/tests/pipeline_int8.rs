@@ -65,54 +65,96 @@ fn encoded(precision: &'static str) -> &'static Encoded {
 }
 
 /// Our tract graph rewrites (`ceusp_edge::encoder::rewrite`) change how the work is laid
-/// out, not what is computed: against stock tract, the same descriptors (to float
-/// summation order), and each rewrite fires where it should.
+/// out, not what is computed. All rewrites but the native depthwise kernel give the very
+/// same descriptors as stock tract (bit for bit); that kernel sums in another order, so
+/// with it the descriptors move at the level of float rounding (and, in the int8 model,
+/// of the odd activation that lands on the other side of a rounding step: measured max
+/// |Δ| 3e-7 for f32, 8e-5 for int8). Each rewrite fires where it should.
 #[test]
 fn graph_rewrites_keep_the_descriptors() {
     let s = split();
+    let items: Vec<_> = s
+        .queries
+        .iter()
+        .chain(&s.gallery)
+        .step_by(12)
+        .cloned()
+        .collect();
+    let exact = Rewrites {
+        native_depthwise: false,
+        ..Rewrites::ALL
+    };
     for precision in ["f32", "int8"] {
         let path = model(precision);
         let contract = InputContract::from_onnx(&path).unwrap();
-        let ours = Encoder::load(&path, contract).unwrap();
         let stock = Encoder::load_with(&path, contract, Rewrites::NONE).unwrap();
-        let applied = ours.rewrites_applied();
-        println!("{precision}: {applied:?}");
+        let layout = Encoder::load_with(&path, contract, exact).unwrap();
+        let ours = Encoder::load(&path, contract).unwrap();
         assert_eq!(stock.rewrites_applied(), Default::default());
+        let (l, a) = (layout.rewrites_applied(), ours.rewrites_applied());
+        println!("{precision}: exact rewrites {l:?}; all {a:?}");
         if precision == "int8" {
             // The 24 MLP convs of the 12 ConvNeXt blocks (the RCA's 1×1 convs run on pooled
             // maps, nothing to merge); the depthwise convs of the three narrow stages.
-            assert!(applied.merged_quantized_einsums >= 24, "{applied:?}");
-            assert!(applied.channels_last_depthwise >= 8, "{applied:?}");
+            assert!(l.merged_quantized_einsums >= 24, "{l:?}");
+            assert!(l.channels_last_depthwise >= 8, "{l:?}");
         } else {
-            assert_eq!(applied.merged_quantized_einsums, 0, "{applied:?}");
+            assert_eq!(l.merged_quantized_einsums, 0, "{l:?}");
         }
         // The RCA's spatial max pools over a short inner axis (two of the four branches).
-        assert!(applied.split_reductions >= 2, "{applied:?}");
-        let items: Vec<_> = s
-            .queries
-            .iter()
-            .chain(&s.gallery)
-            .step_by(12)
-            .cloned()
-            .collect();
-        let a = eval::encode_items(&stock, &items, None, &|_| {}).unwrap();
-        let b = eval::encode_items(&ours, &items, None, &|_| {}).unwrap();
-        let worst = a
-            .iter()
-            .zip(&b)
-            .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs()))
-            .fold(0.0f32, f32::max);
-        let cos = eval::centred_cosines(&a, &b);
-        let min_cos = cos.iter().copied().fold(1.0, f64::min);
-        println!(
-            "{precision}: {} images, stock tract vs rewritten: max |Δ| {worst:.2e}, min centred cosine {min_cos:.6}",
-            items.len()
+        assert!(l.split_reductions >= 2, "{l:?}");
+        if precision == "int8" {
+            // The activation quantizers tract's fusions leave (after each LayerNorm and
+            // in the RCA).
+            assert!(l.native_quantize >= 20, "{l:?}");
+            // The 12 GELUs, as int8 lookup tables.
+            assert_eq!(l.native_lut, 12, "{l:?}");
+        } else {
+            assert_eq!((l.native_quantize, l.native_lut), (0, 0), "{l:?}");
+        }
+        // All 12 depthwise 7×7 convs run on our kernel, leaving none to move.
+        assert_eq!(a.native_depthwise, 12, "{a:?}");
+        assert_eq!(a.channels_last_depthwise, 0, "{a:?}");
+        assert_eq!(
+            (
+                a.merged_quantized_einsums,
+                a.split_reductions,
+                a.native_quantize
+            ),
+            (
+                l.merged_quantized_einsums,
+                l.split_reductions,
+                l.native_quantize
+            )
         );
-        assert!(worst <= 1e-5, "{precision}: max |Δ| {worst}");
-        assert!(
-            min_cos >= 0.999,
-            "{precision}: min centred cosine {min_cos}"
-        );
+
+        let reference = eval::encode_items(&stock, &items, None, &|_| {}).unwrap();
+        for (name, enc, tolerance) in [
+            ("exact rewrites", &layout, 0.0),
+            (
+                "all rewrites",
+                &ours,
+                if precision == "f32" { 1e-5 } else { 2e-3 },
+            ),
+        ] {
+            let got = eval::encode_items(enc, &items, None, &|_| {}).unwrap();
+            let worst = reference
+                .iter()
+                .zip(&got)
+                .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs()))
+                .fold(0.0f32, f32::max);
+            let cos = eval::centred_cosines(&reference, &got);
+            let min_cos = cos.iter().copied().fold(1.0, f64::min);
+            println!(
+                "{precision}: {} images, stock tract vs {name}: max |Δ| {worst:.2e}, min centred cosine {min_cos:.8}",
+                items.len()
+            );
+            assert!(worst <= tolerance, "{precision}, {name}: max |Δ| {worst}");
+            assert!(
+                min_cos >= 0.99999,
+                "{precision}, {name}: min centred cosine {min_cos}"
+            );
+        }
     }
 }
 

@@ -40,6 +40,10 @@ pub struct BenchArgs {
     /// measure what they buy.
     #[arg(long)]
     pub stock_tract: bool,
+    /// Our rewrites except the native kernels (tract's own `DepthWiseConv` and
+    /// `QuantizeLinearI8` and `LookupTable` run), to measure what those kernels buy.
+    #[arg(long, conflicts_with = "stock_tract")]
+    pub no_native_kernels: bool,
 }
 
 fn pick(sorted: &[f64], q: f64) -> f64 {
@@ -50,6 +54,13 @@ fn pick(sorted: &[f64], q: f64) -> f64 {
 pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
     let rewrites = if args.stock_tract {
         Rewrites::NONE
+    } else if args.no_native_kernels {
+        Rewrites {
+            native_depthwise: false,
+            native_quantize: false,
+            native_lut: false,
+            ..Rewrites::ALL
+        }
     } else {
         Rewrites::ALL
     };

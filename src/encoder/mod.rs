@@ -12,7 +12,12 @@
 //! # Ok::<(), ceusp_edge::encoder::EncoderError>(())
 //! ```
 
+pub mod depthwise;
+pub mod lut;
 pub mod preprocess;
+// Calls its AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
+#[allow(unsafe_code)]
+pub mod quantize;
 pub mod rewrite;
 
 pub use rewrite::{Applied, Rewrites};

@@ -1,28 +1,39 @@
-//! Graph rewrites applied to the decluttered tract model before code generation: what
-//! makes the int8 encoder run on one matrix multiply per pointwise conv.
+//! Graph rewrites applied to the model between tract's declutter and its code
+//! generation: what makes the int8 encoder pay off under tract. Each is a rule (a `pub fn`
+//! from a node to a patch) run as one optimizer pass; [`Rewrites`] picks them.
 //!
-//! tract lowers a 1×1 convolution to an `EinSum` over `N·C·H·W`. For float einsums its
-//! code generation first merges the two spatial axes (`MergeConsecutiveSameRoleAxes`),
-//! so the matmul runs once with `n = H·W`. That merge only handles two-input einsums; a
-//! quantized einsum has nine inputs (operands, bias, zero points and scales), so the int8
-//! model's pointwise convs ran as one small matmul *per image row* (`n = W`, measured:
-//! 22.8 ms of matmuls per image against 4.9 ms for f32 on the bundled model).
+//! Exact rewrites (same arithmetic, bit-identical descriptors; only the loops change):
+//! - [`merge_quantized_spatial_axes`]: tract lowers a 1×1 convolution to an `EinSum` over
+//!   `N·C·H·W`, and for float einsums merges the two spatial axes so the matmul runs once
+//!   with `n = H·W`. That merge only handles two-input einsums; a quantized einsum has
+//!   nine inputs (operands, bias, zero points and scales), so the int8 model's pointwise
+//!   convs ran as one small matmul *per image row* (measured: 22.8 ms of matmuls per
+//!   image against 4.9 ms for f32 on the bundled model). The rule reshapes the activation
+//!   `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and splits it back.
+//! - [`depthwise_channels_last`], [`split_slow_reduction`]: layouts tract handles slowly.
+//! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
+//! - [`native_lut`]: the int8 GELU tables on our vectorised [`NativeLut`].
 //!
-//! [`merge_quantized_spatial_axes`] does the same merge for quantized einsums: it reshapes
-//! the activation `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and
-//! splits the output back. The arithmetic is unchanged (same integer products, same
-//! requantization), so the descriptors are bit-identical; only the loop structure changes.
+//! Not bit-exact (float summation order):
+//! - [`native_depthwise`]: the depthwise 7×7 convs on our vectorised [`NativeDepthwise`].
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::array::Slice;
-use tract_onnx::tract_core::ops::cnn::Conv;
+use tract_onnx::tract_core::ops::cnn::{Conv, KernelFormat};
 use tract_onnx::tract_core::ops::einsum::EinSum;
 use tract_onnx::tract_core::ops::math::max;
 use tract_onnx::tract_core::ops::nn::{DataFormat, Reduce, Reducer};
 use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
+
+use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
+use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
+
+use super::depthwise::{Geometry, NativeDepthwise};
+use super::lut::NativeLut;
+use super::quantize::NativeQuantizeI8;
 
 /// Which rewrites run. [`crate::encoder::Encoder::load`] uses [`Rewrites::ALL`];
 /// [`Rewrites::NONE`] is stock tract (what the benchmark compares against).
@@ -34,6 +45,13 @@ pub struct Rewrites {
     pub depthwise_channels_last: bool,
     /// [`split_slow_reduction`]: the RCA's max pools over a short inner axis.
     pub split_slow_reductions: bool,
+    /// [`native_depthwise`]: float depthwise convs run on our vectorised kernel
+    /// ([`NativeDepthwise`]); where it fires, [`depthwise_channels_last`] has nothing left.
+    pub native_depthwise: bool,
+    /// [`native_quantize`]: activation quantizers run vectorised ([`NativeQuantizeI8`]).
+    pub native_quantize: bool,
+    /// [`native_lut`]: byte lookup tables (GELU) run vectorised ([`NativeLut`]).
+    pub native_lut: bool,
 }
 
 impl Rewrites {
@@ -42,12 +60,18 @@ impl Rewrites {
         merge_quantized_spatial_axes: true,
         depthwise_channels_last: true,
         split_slow_reductions: true,
+        native_depthwise: true,
+        native_quantize: true,
+        native_lut: true,
     };
     /// None: tract's `into_optimized` as is.
     pub const NONE: Rewrites = Rewrites {
         merge_quantized_spatial_axes: false,
         depthwise_channels_last: false,
         split_slow_reductions: false,
+        native_depthwise: false,
+        native_quantize: false,
+        native_lut: false,
     };
 }
 
@@ -66,6 +90,12 @@ pub struct Applied {
     pub channels_last_depthwise: usize,
     /// Max reductions split into element-wise maxima.
     pub split_reductions: usize,
+    /// Depthwise convs now run as [`NativeDepthwise`].
+    pub native_depthwise: usize,
+    /// Quantizers now run as [`NativeQuantizeI8`].
+    pub native_quantize: usize,
+    /// Lookup tables now run as [`NativeLut`].
+    pub native_lut: usize,
 }
 
 /// Declutters `model`, applies the chosen rewrites, then runs tract's code generation:
@@ -78,7 +108,11 @@ pub fn into_optimized(
 ) -> TractResult<(TypedModel, Applied)> {
     model.declutter()?;
     let mut codegen = Optimizer::codegen();
-    let mut add = |on: bool, rule: Rule| {
+    // tract's codegen passes; ours go in before its axis merge (index 1), except the
+    // last one, which goes after its fusions.
+    const TRACT_PASSES: usize = 6;
+    let mut added = 0;
+    let mut add_at = |on: bool, rule: Rule, last: bool| {
         let pass = RulePass {
             rule,
             applied: Arc::new(AtomicUsize::new(0)),
@@ -86,21 +120,33 @@ pub fn into_optimized(
         let applied = pass.applied.clone();
         if on {
             // Index 0 is constant propagation; tract's own axis merge follows at 1.
-            codegen.add_pass(1, Box::new(pass));
+            let at = if last { TRACT_PASSES + added } else { 1 };
+            codegen.add_pass(at, Box::new(pass));
+            added += 1;
         }
         applied
     };
+    let mut add = |on: bool, rule: Rule| add_at(on, rule, false);
     let merged = add(
         rewrites.merge_quantized_spatial_axes,
         merge_quantized_spatial_axes,
     );
     let channels_last = add(rewrites.depthwise_channels_last, depthwise_channels_last);
     let reductions = add(rewrites.split_slow_reductions, split_slow_reduction);
+    // Added last, so it runs first (index 1) and claims the depthwise convs before
+    // `depthwise_channels_last` sees them.
+    let native = add(rewrites.native_depthwise, native_depthwise);
+    // After tract's fusions, on the quantizers they leave.
+    let quantize = add_at(rewrites.native_quantize, native_quantize, true);
+    let lut = add_at(rewrites.native_lut, native_lut, true);
     model.optimize_with_session(&mut codegen.session())?;
     let applied = Applied {
         merged_quantized_einsums: merged.load(Ordering::Relaxed),
         channels_last_depthwise: channels_last.load(Ordering::Relaxed),
         split_reductions: reductions.load(Ordering::Relaxed),
+        native_depthwise: native.load(Ordering::Relaxed),
+        native_quantize: quantize.load(Ordering::Relaxed),
+        native_lut: lut.load(Ordering::Relaxed),
     };
     Ok((model, applied))
 }
@@ -368,6 +414,158 @@ pub fn split_slow_reduction(
         let next = slice(&mut patch, i)?[0];
         wire = patch.wire_node(format!("{name}.max{i}"), max(), &[wire, next])?[0];
     }
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Replaces a float depthwise convolution (stride 1, no dilation, constant weights and
+/// bias, `NCHW` or `NHWC`) by [`NativeDepthwise`], in the layout it has.
+pub fn native_depthwise(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    let c = conv.input_channels();
+    let spec = &conv.pool_spec;
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let channels_last = match spec.data_format {
+        DataFormat::NCHW => false,
+        DataFormat::NHWC => true,
+        _ => return Ok(None),
+    };
+    let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
+    if conv.group < 2
+        || conv.group != c
+        || conv.output_channels() != c
+        || conv.q_params.is_some()
+        || node.inputs.len() != 3
+        || fact.datum_type != f32::datum_type()
+        || fact.rank() != 4
+        || spec.kernel_shape.len() != 2
+        || !ones(&spec.strides)
+        || !ones(&spec.dilations)
+    {
+        return Ok(None);
+    }
+    let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
+    let (h, w, c_in) = match (channels_last, &dims[1..]) {
+        (false, &[Some(c), Some(h), Some(w)]) | (true, &[Some(h), Some(w), Some(c)]) => (h, w, c),
+        _ => return Ok(None),
+    };
+    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+    let (Some(kernel), Some(bias)) = (konst(1)?, konst(2)?) else {
+        return Ok(None);
+    };
+    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
+    if c_in != c
+        || kernel.datum_type() != f32::datum_type()
+        || kernel.len() != c * kh * kw
+        || bias.datum_type() != f32::datum_type()
+        || !(bias.len() == c || bias.len() == 1)
+    {
+        return Ok(None);
+    }
+    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[1, 1]);
+    let Some(geometry) = Geometry::new(
+        c,
+        h,
+        w,
+        (kh, kw),
+        (pads[0].pad_before, pads[0].pad_after),
+        (pads[1].pad_before, pads[1].pad_after),
+    ) else {
+        return Ok(None);
+    };
+    let kernel = kernel.try_as_plain_ram()?.as_slice::<f32>()?;
+    let weights = match conv.kernel_fmt {
+        // [kh, kw, 1, C]: tap-major already.
+        KernelFormat::HWIO => kernel.to_vec(),
+        // [C, 1, kh, kw] and [C, kh, kw, 1]: channel-major.
+        KernelFormat::OIHW | KernelFormat::OHWI => {
+            let taps = kh * kw;
+            (0..taps * c)
+                .map(|i| kernel[(i % c) * taps + i / c])
+                .collect()
+        }
+    };
+    let bias = bias.try_as_plain_ram()?.as_slice::<f32>()?;
+    let bias = if bias.len() == c {
+        bias.to_vec()
+    } else {
+        vec![bias[0]; c]
+    };
+    let op = NativeDepthwise::new(geometry, channels_last, weights, bias)?;
+    // The conv's own output fact must be what the op computes.
+    let out_fact = model.outlet_fact(OutletId::new(node.id, 0))?;
+    if op.output_facts(&[fact])?[0].shape != out_fact.shape {
+        return Ok(None);
+    }
+    let mut patch = patch_once("native-depthwise", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Replaces tract's element-wise `QuantizeLinearI8` (f32 in) by [`NativeQuantizeI8`]:
+/// the same integers, vectorised.
+pub fn native_quantize(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(q) = node
+        .op_as::<ElementWiseOp>()
+        .and_then(|op| op.0.downcast_ref::<QuantizeLinearI8>())
+    else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    if node.inputs.len() != 1 || fact.datum_type != f32::datum_type() || fact.is_exotic() {
+        return Ok(None);
+    }
+    let op = NativeQuantizeI8 {
+        scale: q.scale,
+        zero_point: q.zero_point,
+    };
+    // The same output type as tract's (a plain i8, no attached quantization parameters).
+    if op.output_facts(&[fact])?[0].datum_type
+        != model.outlet_fact(OutletId::new(node.id, 0))?.datum_type
+    {
+        return Ok(None);
+    }
+    let mut patch = patch_once("native-quantize", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Replaces tract's element-wise `LookupTable` (a 256-byte table over i8 or u8) by
+/// [`NativeLut`]: the same bytes, 64 at a time.
+pub fn native_lut(model: &TypedModel, node: &TypedNode) -> TractResult<Option<TypedModelPatch>> {
+    let Some(lut) = node
+        .op_as::<ElementWiseOp>()
+        .and_then(|op| op.0.downcast_ref::<LookupTable>())
+    else {
+        return Ok(None);
+    };
+    let Ok(table) = <[u8; 256]>::try_from(lut.table.table()) else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let op = NativeLut { table };
+    if node.inputs.len() != 1
+        || fact.is_exotic()
+        || op.output_facts(&[fact]).ok().map(|f| f[0].datum_type)
+            != Some(model.outlet_fact(OutletId::new(node.id, 0))?.datum_type)
+    {
+        return Ok(None);
+    }
+    let mut patch = patch_once("native-lut", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
     patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
     Ok(Some(patch))
 }

@@ -1,0 +1,222 @@
+//! [`NativeDepthwise`]: our own tract op for the float depthwise convolutions (ConvNeXt's
+//! 7×7), which the rewrite [`super::rewrite::native_depthwise`] puts in place of tract's.
+//!
+//! tract's `DepthWiseConv` is generic Rust compiled for the build's baseline (SSE2 on
+//! x86-64): measured 12–17 ns per output element channel-last, 5–44 channel-first. This
+//! op runs [`kernel::nhwc`], vectorised for the CPU it finds (about 2 ns per element on
+//! AVX-512), and takes either layout: a channel-first map is transposed in and out.
+//! The weights are constants of the graph, baked into the op tap-major when it is built.
+//!
+//! The sums run in another order than tract's, so descriptors move at the level of float
+//! rounding (`host-tests/tests/pipeline_int8.rs` bounds it).
+
+// Calls its AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
+#[allow(unsafe_code)]
+pub mod kernel;
+
+use std::cell::RefCell;
+
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+
+pub use kernel::Geometry;
+
+/// A stride-1, undilated, float depthwise convolution with constant weights and bias, on
+/// `N×C×H×W` (`channels_last == false`) or `N×H×W×C` maps.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NativeDepthwise {
+    /// One image's geometry.
+    pub geometry: Geometry,
+    /// The layout of input and output.
+    pub channels_last: bool,
+    /// `[kh·kw, C]`, tap-major.
+    weights: Arc<Tensor>,
+    /// `[C]`.
+    bias: Arc<Tensor>,
+}
+
+impl NativeDepthwise {
+    /// The op for `geometry`, with `weights` tap-major (`kh·kw·C` floats) and `bias` (`C`).
+    pub fn new(
+        geometry: Geometry,
+        channels_last: bool,
+        weights: Vec<f32>,
+        bias: Vec<f32>,
+    ) -> TractResult<NativeDepthwise> {
+        let g = geometry;
+        ensure!(
+            Some(weights.len()) == g.weights_len() && bias.len() == g.c,
+            "depthwise weights {} / bias {} do not fit {g:?}",
+            weights.len(),
+            bias.len()
+        );
+        Ok(NativeDepthwise {
+            geometry,
+            channels_last,
+            weights: Arc::new(tensor1(&weights)),
+            bias: Arc::new(tensor1(&bias)),
+        })
+    }
+
+    /// The per-image input and output shapes, without the batch axis.
+    fn image_shapes(&self) -> ([usize; 3], [usize; 3]) {
+        let g = &self.geometry;
+        if self.channels_last {
+            ([g.h, g.w, g.c], [g.out_h, g.out_w, g.c])
+        } else {
+            ([g.c, g.h, g.w], [g.c, g.out_h, g.out_w])
+        }
+    }
+}
+
+impl Op for NativeDepthwise {
+    fn name(&self) -> StaticName {
+        "NativeDepthwise".into()
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        let layout = if self.channels_last { "NHWC" } else { "NCHW" };
+        Ok(vec![format!(
+            "{layout} {:?}, kernel {}",
+            self.geometry,
+            kernel::variant()
+        )])
+    }
+
+    fn validation(&self) -> Validation {
+        Validation::Rounding
+    }
+
+    op_as_typed_op!();
+}
+
+thread_local! {
+    /// Channel-last copies of one image's input and output, for channel-first maps.
+    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+impl EvalOp for NativeDepthwise {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = args_1!(inputs);
+        let (image_in, image_out) = self.image_shapes();
+        let shape = input.shape();
+        ensure!(
+            shape.len() == 4 && shape[1..] == image_in,
+            "NativeDepthwise: input {shape:?}, expected N×{image_in:?}"
+        );
+        let n = shape[0];
+        let x = input.try_as_plain_ram()?.as_slice::<f32>()?;
+        let mut output = Tensor::zero::<f32>(&[n, image_out[0], image_out[1], image_out[2]])?;
+        let g = &self.geometry;
+        let (len_in, len_out) = (image_in.iter().product(), image_out.iter().product());
+        let (w, b) = (
+            self.weights.try_as_plain_ram()?.as_slice::<f32>()?,
+            self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
+        );
+        let mut out_view = output.try_as_plain_ram_mut()?;
+        let out = out_view.as_slice_mut::<f32>()?;
+        for (src, dst) in x.chunks_exact(len_in).zip(out.chunks_exact_mut(len_out)) {
+            if self.channels_last {
+                kernel::nhwc(g, src, w, b, dst).map_err(|e| format_err!("{e:?}"))?;
+            } else {
+                SCRATCH.with_borrow_mut(|(t_in, t_out)| {
+                    t_in.resize(len_in, 0.0);
+                    t_out.resize(len_out, 0.0);
+                    kernel::channels_last(g.c, g.h * g.w, src, t_in);
+                    kernel::nhwc(g, t_in, w, b, t_out).map_err(|e| format_err!("{e:?}"))?;
+                    kernel::channels_first(g.c, g.out_h * g.out_w, t_out, dst);
+                    TractResult::Ok(())
+                })?;
+            }
+        }
+        Ok(tvec!(output.into_tvalue()))
+    }
+}
+
+impl TypedOp for NativeDepthwise {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let [input] = inputs else {
+            bail!("NativeDepthwise takes one input, got {}", inputs.len())
+        };
+        let (image_in, image_out) = self.image_shapes();
+        ensure!(
+            input.datum_type == f32::datum_type()
+                && input.rank() == 4
+                && (0..3).all(|i| input.shape[i + 1] == image_in[i].to_dim()),
+            "NativeDepthwise: input {input:?}, expected f32 N×{image_in:?}"
+        );
+        let mut shape: TVec<TDim> = tvec![input.shape[0].clone()];
+        shape.extend(image_out.iter().map(|d| d.to_dim()));
+        Ok(tvec!(f32::fact(shape)))
+    }
+
+    fn cost(&self, inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
+        let g = &self.geometry;
+        let per_image = g.output_len().unwrap_or(0) * g.kh * g.kw;
+        let n = inputs
+            .first()
+            .map(|f| f.shape[0].clone())
+            .unwrap_or(1.into());
+        Ok(tvec!((Cost::FMA(f32::datum_type()), n * per_image)))
+    }
+
+    as_op!();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn op(channels_last: bool) -> NativeDepthwise {
+        let g = Geometry::new(3, 4, 5, (3, 3), (1, 1), (1, 1)).unwrap();
+        let w = (0..27).map(|i| i as f32 / 27.0).collect();
+        NativeDepthwise::new(g, channels_last, w, vec![0.5, -1.0, 2.0]).unwrap()
+    }
+
+    #[test]
+    fn both_layouts_compute_the_same_convolution() {
+        let nchw: Vec<f32> = (0..2 * 60).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
+        let x = tract_ndarray::Array4::from_shape_vec((2, 3, 4, 5), nchw).unwrap();
+        let first = op(false)
+            .eval(
+                &EvalContext::out_of_plan(),
+                tvec!(Tensor::from(x.clone()).into()),
+            )
+            .unwrap();
+        let nhwc = x
+            .view()
+            .permuted_axes([0, 2, 3, 1])
+            .as_standard_layout()
+            .to_owned();
+        let last = op(true)
+            .eval(
+                &EvalContext::out_of_plan(),
+                tvec!(Tensor::from(nhwc).into()),
+            )
+            .unwrap();
+        let first = first[0].to_plain_array_view::<f32>().unwrap().to_owned();
+        let last = last[0].to_plain_array_view::<f32>().unwrap();
+        assert_eq!(first.shape(), &[2, 3, 4, 5]);
+        assert_eq!(first.view().permuted_axes(&[0, 2, 3, 1][..]), last);
+        // Pixel (0, 0) of channel 0: the four taps inside the image, plus the bias.
+        let x0 = |y: usize, xx: usize| x[[0, 0, y, xx]];
+        let w = |t: usize| (t * 3) as f32 / 27.0;
+        let want = 0.5 + w(4) * x0(0, 0) + w(5) * x0(0, 1) + w(7) * x0(1, 0) + w(8) * x0(1, 1);
+        assert!((first[[0, 0, 0, 0]] - want).abs() < 1e-5);
+    }
+
+    #[test]
+    fn wrong_shapes_are_errors() {
+        let bad = Tensor::zero::<f32>(&[1, 3, 4, 6]).unwrap();
+        assert!(op(false)
+            .eval(&EvalContext::out_of_plan(), tvec!(bad.into()))
+            .is_err());
+        let fact = f32::fact([1, 4, 5, 3]);
+        assert!(op(false).output_facts(&[&fact]).is_err());
+        assert!(op(true).output_facts(&[&fact]).is_ok());
+        let g = Geometry::new(3, 4, 5, (3, 3), (1, 1), (1, 1)).unwrap();
+        assert!(NativeDepthwise::new(g, true, vec![0.0; 26], vec![0.0; 3]).is_err());
+    }
+}

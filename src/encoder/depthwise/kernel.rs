@@ -1,0 +1,431 @@
+//! The arithmetic of [`super::NativeDepthwise`]: a stride-1, undilated depthwise
+//! convolution over one channel-last image, vectorised over channels.
+//!
+//! Each output pixel is `bias + Σ w[tap] · x[pixel + tap]` over the taps that fall inside
+//! the image (the zero padding is skipped, not multiplied). Channels go in blocks of 16
+//! and 8 lanes, with fixed-size arrays the compiler keeps in vector registers; four pixels
+//! of an interior row share each weight load. The loop body is compiled three times: with
+//! AVX-512, with AVX2 + FMA (picked at run time on x86-64) and for the build's baseline
+//! (NEON with fused multiply-add on aarch64). tract's own depthwise kernel is generic
+//! Rust built for the baseline, SSE2 on x86-64, which is why this one pays.
+//!
+//! Pure Rust, no tract types: the op around it validates shapes and calls [`nhwc`], which
+//! checks every slice against the geometry once; the inner loops then read lane blocks
+//! unchecked (checked under `debug_assertions`, which the debug test run has on), and the
+//! target-feature variants are called after the CPU reported the feature.
+
+/// One depthwise convolution over one `H×W×C` image (stride 1, no dilation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Geometry {
+    /// Channels (the innermost, contiguous axis).
+    pub c: usize,
+    /// Input height.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Kernel height.
+    pub kh: usize,
+    /// Kernel width.
+    pub kw: usize,
+    /// Zero rows above the image.
+    pub pad_top: usize,
+    /// Zero columns left of the image.
+    pub pad_left: usize,
+    /// Output height: `h + pad_top + pad_bottom − kh + 1`.
+    pub out_h: usize,
+    /// Output width: `w + pad_left + pad_right − kw + 1`.
+    pub out_w: usize,
+}
+
+impl Geometry {
+    /// The geometry of a `kh×kw` kernel over `h×w×c` with the given zero padding, or
+    /// `None` when a dimension is zero, the output would be empty, or a size overflows.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        c: usize,
+        h: usize,
+        w: usize,
+        (kh, kw): (usize, usize),
+        (pad_top, pad_bottom): (usize, usize),
+        (pad_left, pad_right): (usize, usize),
+    ) -> Option<Geometry> {
+        if c == 0 || h == 0 || w == 0 || kh == 0 || kw == 0 {
+            return None;
+        }
+        let padded_h = h.checked_add(pad_top)?.checked_add(pad_bottom)?;
+        let padded_w = w.checked_add(pad_left)?.checked_add(pad_right)?;
+        let out_h = padded_h.checked_sub(kh - 1)?;
+        let out_w = padded_w.checked_sub(kw - 1)?;
+        let g = Geometry {
+            c,
+            h,
+            w,
+            kh,
+            kw,
+            pad_top,
+            pad_left,
+            out_h,
+            out_w,
+        };
+        // Every index the kernel forms must fit: slice lengths in usize, tap offsets in
+        // isize.
+        g.input_len()?;
+        g.output_len()?;
+        g.weights_len()?;
+        isize::try_from(padded_h.checked_add(kh)?).ok()?;
+        isize::try_from(padded_w.checked_add(kw)?).ok()?;
+        (out_h > 0 && out_w > 0).then_some(g)
+    }
+
+    /// Floats in one input image.
+    pub fn input_len(&self) -> Option<usize> {
+        self.h.checked_mul(self.w)?.checked_mul(self.c)
+    }
+
+    /// Floats in one output image.
+    pub fn output_len(&self) -> Option<usize> {
+        self.out_h.checked_mul(self.out_w)?.checked_mul(self.c)
+    }
+
+    /// Floats in the tap-major weights, `[kh][kw][c]`.
+    pub fn weights_len(&self) -> Option<usize> {
+        self.kh.checked_mul(self.kw)?.checked_mul(self.c)
+    }
+
+    /// The taps `lo..hi` along one axis that land inside the image for output `o`.
+    #[inline(always)]
+    fn taps(o: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
+        let first = o as isize - pad as isize; // input index of tap 0
+        let lo = (-first).clamp(0, k as isize) as usize;
+        let hi = (len as isize - first).clamp(lo as isize, k as isize) as usize;
+        (lo, hi)
+    }
+}
+
+/// Why [`nhwc`] refused its slices.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SizeError {
+    /// The input slice is not `h·w·c` long.
+    Input,
+    /// The weights are not `kh·kw·c` long.
+    Weights,
+    /// The bias is not `c` long.
+    Bias,
+    /// The output slice is not `out_h·out_w·c` long.
+    Output,
+}
+
+/// `out[y][x][c] = bias[c] + Σ_{dy,dx} weights[dy][dx][c] · input[y+dy−pad_top][x+dx−pad_left][c]`
+/// over the taps inside the image. All slices channel-last; `weights` tap-major.
+pub fn nhwc(
+    g: &Geometry,
+    input: &[f32],
+    weights: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+) -> Result<(), SizeError> {
+    if Some(input.len()) != g.input_len() {
+        return Err(SizeError::Input);
+    }
+    if Some(weights.len()) != g.weights_len() {
+        return Err(SizeError::Weights);
+    }
+    if bias.len() != g.c {
+        return Err(SizeError::Bias);
+    }
+    if Some(out.len()) != g.output_len() {
+        return Err(SizeError::Output);
+    }
+    let s = Slices {
+        x: input,
+        w: weights,
+        b: bias,
+    };
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            unsafe { image_avx512(g, s, out) };
+            return Ok(());
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA.
+            unsafe { image_avx2(g, s, out) };
+            return Ok(());
+        }
+    }
+    image::<{ cfg!(target_arch = "aarch64") }>(g, s, out);
+    Ok(())
+}
+
+/// Which variant [`nhwc`] runs on this CPU (for benchmark reports).
+pub fn variant() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return "avx2+fma";
+        }
+    }
+    if cfg!(target_arch = "aarch64") {
+        "neon+fma"
+    } else {
+        "baseline"
+    }
+}
+
+/// Side of the square tiles the transposes move: 16 rows of 16 floats, one cache line
+/// each, stay in L1 while they are filled.
+const TILE: usize = 16;
+
+/// Transposes `c` planes of `hw` floats (`src`, channel-first) into `hw` pixels of `c`
+/// channels (`dst`, channel-last), tile by tile.
+pub fn channels_last(c: usize, hw: usize, src: &[f32], dst: &mut [f32]) {
+    transpose(c, hw, src, dst)
+}
+
+/// The inverse of [`channels_last`].
+pub fn channels_first(c: usize, hw: usize, src: &[f32], dst: &mut [f32]) {
+    transpose(hw, c, src, dst)
+}
+
+/// `dst[j][i] = src[i][j]` for a `rows × cols` row-major `src`.
+fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
+    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+    for r0 in (0..rows).step_by(TILE) {
+        let r1 = (r0 + TILE).min(rows);
+        for c0 in (0..cols).step_by(TILE) {
+            let c1 = (c0 + TILE).min(cols);
+            for r in r0..r1 {
+                let line = &src[r * cols + c0..r * cols + c1];
+                for (j, &v) in (c0..c1).zip(line) {
+                    dst[j * rows + r] = v;
+                }
+            }
+        }
+    }
+}
+
+/// The read-only operands, sized by [`nhwc`].
+#[derive(Clone, Copy)]
+struct Slices<'a> {
+    x: &'a [f32],
+    w: &'a [f32],
+    b: &'a [f32],
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn image_avx512(g: &Geometry, s: Slices, out: &mut [f32]) {
+    image::<true>(g, s, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn image_avx2(g: &Geometry, s: Slices, out: &mut [f32]) {
+    image::<true>(g, s, out)
+}
+
+/// Pixels per block on an interior row: each weight vector is loaded once for four.
+const PIXELS: usize = 4;
+
+/// The whole image; `FMA` selects fused multiply-adds (only where they are instructions).
+/// Inlined into each target-feature variant, so each compiles for its own vector width.
+#[inline(always)]
+fn image<const FMA: bool>(g: &Geometry, s: Slices, out: &mut [f32]) {
+    // Outputs whose horizontal taps all fall inside the image.
+    let interior = g.pad_left..(g.w + g.pad_left + 1).saturating_sub(g.kw);
+    for oy in 0..g.out_h {
+        let dy = Geometry::taps(oy, g.pad_top, g.kh, g.h);
+        let mut ox = 0;
+        while ox < g.out_w {
+            // SAFETY (both calls): `nhwc` sized the slices for `g`; `dy` and `dx` come
+            // from `Geometry::taps`, or are the full kernel for pixels all interior.
+            if interior.contains(&ox) && interior.contains(&(ox + PIXELS - 1)) {
+                unsafe { channels::<FMA, PIXELS>(g, s, out, oy, ox, dy, (0, g.kw)) };
+                ox += PIXELS;
+            } else {
+                let dx = Geometry::taps(ox, g.pad_left, g.kw, g.w);
+                unsafe { channels::<FMA, 1>(g, s, out, oy, ox, dy, dx) };
+                ox += 1;
+            }
+        }
+    }
+}
+
+/// All channels of `P` neighbouring output pixels, in blocks of 16, 8 and 1 lanes.
+///
+/// Safety: as for [`block`], less the channel bound, which this loop keeps.
+#[inline(always)]
+unsafe fn channels<const FMA: bool, const P: usize>(
+    g: &Geometry,
+    s: Slices,
+    out: &mut [f32],
+    oy: usize,
+    ox: usize,
+    dy: (usize, usize),
+    dx: (usize, usize),
+) {
+    let mut cb = 0;
+    while cb + 16 <= g.c {
+        unsafe { block::<FMA, 16, P>(g, s, out, (oy, ox, cb), dy, dx) };
+        cb += 16;
+    }
+    if cb + 8 <= g.c {
+        unsafe { block::<FMA, 8, P>(g, s, out, (oy, ox, cb), dy, dx) };
+        cb += 8;
+    }
+    while cb < g.c {
+        unsafe { block::<FMA, 1, P>(g, s, out, (oy, ox, cb), dy, dx) };
+        cb += 1;
+    }
+}
+
+/// `L` lanes of `v` from `at`, unchecked in release builds: a bounds check per tap cost
+/// 40 % of the kernel's time (measured, bundled model's shapes).
+///
+/// Safety: `at + L <= v.len()`.
+#[inline(always)]
+unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
+    debug_assert!(at + L <= v.len(), "lanes {at}+{L} of {}", v.len());
+    // SAFETY: in bounds (the caller's contract); `[f32; L]` has `f32`'s alignment.
+    unsafe { &*v.as_ptr().add(at).cast::<[f32; L]>() }
+}
+
+/// Channels `cb..cb+L` of output pixels `(oy, ox..ox+P)`, over taps `dy.0..dy.1 ×
+/// dx.0..dx.1`.
+///
+/// Safety: the slices are sized for `g` ([`nhwc`] checks), `cb + L ≤ c`, and the tap
+/// ranges keep every input row `oy + dy − pad_top` in `0..h` and column
+/// `ox + p + dx − pad_left` in `0..w`: what `Geometry::taps` computes, and what the
+/// interior test in `image` guarantees for the P pixels sharing one range.
+#[inline(always)]
+unsafe fn block<const FMA: bool, const L: usize, const P: usize>(
+    g: &Geometry,
+    s: Slices,
+    out: &mut [f32],
+    (oy, ox, cb): (usize, usize, usize),
+    dy: (usize, usize),
+    dx: (usize, usize),
+) {
+    // SAFETY (all `lanes` calls): the indices below are in bounds by the contract above.
+    let mut acc = [unsafe { *lanes::<L>(s.b, cb) }; P];
+    for ty in dy.0..dy.1 {
+        let row = (oy + ty - g.pad_top) * g.w;
+        for tx in dx.0..dx.1 {
+            let wv = unsafe { lanes::<L>(s.w, (ty * g.kw + tx) * g.c + cb) };
+            for (p, a) in acc.iter_mut().enumerate() {
+                let xv = unsafe { lanes::<L>(s.x, (row + ox + p + tx - g.pad_left) * g.c + cb) };
+                for l in 0..L {
+                    a[l] = if FMA {
+                        wv[l].mul_add(xv[l], a[l])
+                    } else {
+                        wv[l] * xv[l] + a[l]
+                    };
+                }
+            }
+        }
+    }
+    for (p, a) in acc.iter().enumerate() {
+        let at = (oy * g.out_w + ox + p) * g.c + cb;
+        out[at..at + L].copy_from_slice(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition, term by term, in f64.
+    fn reference(g: &Geometry, x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+        let mut out = vec![0f32; g.output_len().unwrap()];
+        for oy in 0..g.out_h {
+            for ox in 0..g.out_w {
+                for c in 0..g.c {
+                    let mut acc = b[c] as f64;
+                    for ty in 0..g.kh {
+                        for tx in 0..g.kw {
+                            let iy = oy as isize + ty as isize - g.pad_top as isize;
+                            let ix = ox as isize + tx as isize - g.pad_left as isize;
+                            if (0..g.h as isize).contains(&iy) && (0..g.w as isize).contains(&ix) {
+                                let xi = (iy as usize * g.w + ix as usize) * g.c + c;
+                                acc += w[(ty * g.kw + tx) * g.c + c] as f64 * x[xi] as f64;
+                            }
+                        }
+                    }
+                    out[(oy * g.out_w + ox) * g.c + c] = acc as f32;
+                }
+            }
+        }
+        out
+    }
+
+    fn noise(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).max(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s as f32 / u32::MAX as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn matches_the_definition_on_every_border_case() {
+        // (c, h, w, k, pads): ConvNeXt's 7×7 "same" on maps wider and narrower than the
+        // kernel, channel counts off the 16/8 blocks, asymmetric and oversized padding.
+        let cases = [
+            (40, 10, 12, (7, 7), (3, 3), (3, 3)),
+            (320, 5, 5, (7, 7), (3, 3), (3, 3)),
+            (27, 9, 3, (7, 7), (3, 3), (3, 3)),
+            (5, 1, 1, (7, 7), (3, 3), (3, 3)),
+            (24, 8, 11, (3, 5), (0, 2), (1, 3)),
+            (17, 6, 6, (3, 3), (0, 0), (0, 0)),
+            (9, 4, 4, (2, 2), (5, 0), (0, 6)),
+        ];
+        for (i, &(c, h, w, k, py, px)) in cases.iter().enumerate() {
+            let g = Geometry::new(c, h, w, k, py, px).unwrap();
+            let x = noise(g.input_len().unwrap(), 3 * i as u32 + 1);
+            let wt = noise(g.weights_len().unwrap(), 3 * i as u32 + 2);
+            let b = noise(c, 3 * i as u32 + 3);
+            let mut out = vec![f32::NAN; g.output_len().unwrap()];
+            nhwc(&g, &x, &wt, &b, &mut out).unwrap();
+            let want = reference(&g, &x, &wt, &b);
+            let worst = out
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "case {i} {g:?}: max |Δ| {worst}");
+        }
+    }
+
+    #[test]
+    fn refuses_wrong_sizes_and_empty_geometries() {
+        let g = Geometry::new(8, 4, 4, (3, 3), (1, 1), (1, 1)).unwrap();
+        let (x, w, b) = (vec![0.0; 128], vec![0.0; 72], vec![0.0; 8]);
+        let mut out = vec![0.0; 128];
+        assert_eq!(nhwc(&g, &x[1..], &w, &b, &mut out), Err(SizeError::Input));
+        assert_eq!(nhwc(&g, &x, &w[1..], &b, &mut out), Err(SizeError::Weights));
+        assert_eq!(nhwc(&g, &x, &w, &b[1..], &mut out), Err(SizeError::Bias));
+        assert_eq!(nhwc(&g, &x, &w, &b, &mut out[1..]), Err(SizeError::Output));
+        assert!(Geometry::new(8, 2, 2, (7, 7), (0, 0), (0, 0)).is_none());
+        assert!(Geometry::new(0, 2, 2, (1, 1), (0, 0), (0, 0)).is_none());
+        assert!(Geometry::new(usize::MAX, 2, 2, (1, 1), (0, 0), (0, 0)).is_none());
+    }
+
+    #[test]
+    fn transposes_round_trip() {
+        let x = noise(3 * 20, 7);
+        let mut t = vec![0.0; 60];
+        let mut back = vec![0.0; 60];
+        channels_last(3, 20, &x, &mut t);
+        assert_eq!(t[3 * 5 + 2], x[2 * 20 + 5]);
+        channels_first(3, 20, &t, &mut back);
+        assert_eq!(back, x);
+    }
+}

@@ -1,0 +1,149 @@
+//! [`NativeQuantizeI8`]: `f32 → i8` quantization (ONNX `QuantizeLinear`) vectorised for
+//! the CPU it runs on, in place of tract's element-wise `QuantizeLinearI8`.
+//!
+//! tract rounds half to even with a bit trick in generic Rust built for the baseline
+//! (SSE2 on x86-64, which has no rounding instruction): measured about 1.8 ns per
+//! element, 0.8 ms per image on the bundled int8 model's 23 activation quantizers. This
+//! op computes the same integers (half to even, then the zero point, saturated) with
+//! the rounding instruction of AVX-512, AVX2 (`roundps`) or NEON (`frintn`), picked at
+//! run time on x86-64. The rewrite [`super::rewrite::native_quantize`] places it after
+//! tract's own fusions, on the quantizers those left.
+
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+
+/// `y = saturate_i8(round_half_even(x · scale) + zero_point)`; `scale` is the inverse of
+/// the ONNX scale, as in tract's `QuantizeLinearI8`. NaN maps to the zero point.
+#[derive(Clone, Debug)]
+pub struct NativeQuantizeI8 {
+    /// Multiplier (1 / the ONNX scale).
+    pub scale: f32,
+    /// Zero point.
+    pub zero_point: i8,
+}
+
+impl PartialEq for NativeQuantizeI8 {
+    fn eq(&self, other: &Self) -> bool {
+        self.scale.to_bits() == other.scale.to_bits() && self.zero_point == other.zero_point
+    }
+}
+
+impl Eq for NativeQuantizeI8 {}
+
+impl Op for NativeQuantizeI8 {
+    fn name(&self) -> StaticName {
+        "NativeQuantizeI8".into()
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![format!(
+            "scale: {} zero_point: {}",
+            self.scale, self.zero_point
+        )])
+    }
+
+    op_as_typed_op!();
+}
+
+impl EvalOp for NativeQuantizeI8 {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = args_1!(inputs);
+        let x = input.try_as_plain_ram()?.as_slice::<f32>()?;
+        let mut output = Tensor::zero::<i8>(input.shape())?;
+        let mut view = output.try_as_plain_ram_mut()?;
+        quantize_i8(x, self.scale, self.zero_point, view.as_slice_mut::<i8>()?);
+        Ok(tvec!(output.into_tvalue()))
+    }
+}
+
+impl TypedOp for NativeQuantizeI8 {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let [input] = inputs else {
+            bail!("NativeQuantizeI8 takes one input, got {}", inputs.len())
+        };
+        ensure!(
+            input.datum_type == f32::datum_type(),
+            "NativeQuantizeI8 quantizes f32, got {:?}",
+            input.datum_type
+        );
+        Ok(tvec!(i8::fact(input.shape.clone())))
+    }
+
+    as_op!();
+}
+
+/// [`NativeQuantizeI8`]'s arithmetic over `xs.len().min(ys.len())` elements.
+pub fn quantize_i8(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            return unsafe { quantize_avx512(xs, scale, zero_point, ys) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { quantize_avx2(xs, scale, zero_point, ys) };
+        }
+    }
+    quantize(xs, scale, zero_point, ys)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn quantize_avx512(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
+    quantize(xs, scale, zero_point, ys)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn quantize_avx2(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
+    quantize(xs, scale, zero_point, ys)
+}
+
+#[inline(always)]
+fn quantize(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
+    let zp = zero_point as i32;
+    for (x, y) in xs.iter().zip(ys) {
+        // Bounded before the conversion so the zero point cannot overflow the i32 (tract
+        // wraps there); NaN converts to 0, i.e. the zero point, as in tract.
+        let q = (x * scale).round_ties_even().clamp(-1e9, 1e9) as i32 + zp;
+        *y = q.clamp(-128, 127) as i8;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tract_onnx::tract_core::ops::quant::quantize_linear_f32_i8;
+
+    #[test]
+    fn same_integers_as_tract() {
+        let mut xs: Vec<f32> = (-4000..4000).map(|i| i as f32 * 0.0625).collect();
+        // Ties at every half step, both signs; far beyond the i8 range (tract's own
+        // function overflows its i32 for products past 2^31, so not those).
+        xs.extend([0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 1e6, -1e6, 0.0, -0.0]);
+        for (scale, zp) in [(1.0, 0i8), (21.388988, 0), (0.37, -3), (4.0, 17)] {
+            let mut ys = vec![0i8; xs.len()];
+            quantize_i8(&xs, scale, zp, &mut ys);
+            for (x, y) in xs.iter().zip(&ys) {
+                assert_eq!(
+                    *y,
+                    quantize_linear_f32_i8(*x, scale, zp as i32),
+                    "x {x} scale {scale} zp {zp}"
+                );
+            }
+        }
+        let mut y = [1i8; 5];
+        let odd = [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+        ];
+        quantize_i8(&odd, 1.0, 5, &mut y);
+        assert_eq!(y, [5, 127, -128, 127, -128]);
+    }
+}
