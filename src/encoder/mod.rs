@@ -5,6 +5,11 @@
 //! `N×D`), optimised once for a batch of one, and kept; a second plan for a fixed batch
 //! is built on first use of [`Encoder::encode_batch`] (gallery building).
 //!
+//! Optimising runs tract's own passes plus ours ([`rewrite`]): layout rewrites that
+//! change no arithmetic, and three kernels of our own registered as tract ops, vectorised
+//! for the CPU found at run time: the depthwise 7×7 convolution ([`depthwise`]), the
+//! int8 activation quantizer ([`quantize`]) and the int8 GELU lookup table ([`lut`]).
+//!
 //! ```no_run
 //! use ceusp_edge::encoder::{Encoder, InputContract};
 //! let enc = Encoder::load("models/bundled/ceusp_edge_int8.onnx".as_ref(), InputContract::new(160))?;
