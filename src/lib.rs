@@ -45,8 +45,10 @@
 //!   table of any codec, score), used by `ceusp eval` / `ceusp report` and the host tests.
 //! - `cli`: the `ceusp` command-line tool.
 #![cfg_attr(not(feature = "std"), no_std)]
-// Denied everywhere; the one exception is the encoder's depthwise kernel (std + tract
-// only), which calls its AVX-512 / AVX2 variants after run-time feature detection.
+// Denied everywhere; the exceptions (std only) are the encoder's native kernels and the
+// x86-64 table-scan variants, which call their AVX-512 / AVX2 builds after run-time
+// feature detection (`encoder::depthwise::kernel`, `encoder::quantize`, `encoder::lut`,
+// `search::simd`).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

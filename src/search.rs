@@ -443,6 +443,31 @@ mod tests {
         assert!(top.is_empty());
     }
 
+    /// The instruction-set variants the CPU picks and the baseline loop find the same
+    /// matches, in the same order, with the same integer dots.
+    #[test]
+    fn every_scan_variant_agrees() {
+        const D: usize = 300; // not a multiple of any vector width
+        let mut t: RamTable<64, D> = RamTable::new(TableMeta::new(gp(30.0, 120.0)));
+        let mut s = 0x2545_f491_u32;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s % 2001) as f32 / 1000.0 - 1.0
+        };
+        for i in 0..64 {
+            let v: heapless::Vec<f32, D> = (0..D).map(|_| next()).collect();
+            t.insert(i, gp(30.0 + i as f64 * 1e-4, 120.0), &v).unwrap();
+        }
+        let v: heapless::Vec<f32, D> = (0..D).map(|_| next()).collect();
+        let q = QueryCode::<D>::quantize(&v).unwrap();
+        let picked: TopK<10> = top_k(&t, &q.as_query(), None).unwrap();
+        let baseline: TopK<10> = scan(&t, &q.as_query(), None);
+        assert_eq!(picked, baseline);
+        assert_eq!(picked.len(), 10);
+    }
+
     #[test]
     fn window_restricts_scan() {
         let t = table();
