@@ -192,6 +192,20 @@ fn patch_once(rule: &str, node: &str) -> TypedModelPatch {
     patch
 }
 
+/// A once-only patch ([`patch_once`]) putting `op` in place of `node`, on its first input.
+fn replace_unary(
+    rule: &str,
+    model: &TypedModel,
+    node: &TypedNode,
+    op: impl Into<Box<dyn TypedOp>>,
+) -> TractResult<TypedModelPatch> {
+    let mut patch = patch_once(rule, &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(patch)
+}
+
 /// The rule of the module docs: a quantized einsum over merged spatial axes.
 pub fn merge_quantized_spatial_axes(
     model: &TypedModel,
@@ -502,11 +516,7 @@ pub fn native_depthwise(
     if op.output_facts(&[fact])?[0].shape != out_fact.shape {
         return Ok(None);
     }
-    let mut patch = patch_once("native-depthwise", &node.name);
-    let input = patch.tap_model(model, node.inputs[0])?;
-    let wire = patch.wire_node(&node.name, op, &[input])?[0];
-    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-    Ok(Some(patch))
+    replace_unary("native-depthwise", model, node, op).map(Some)
 }
 
 /// Replaces tract's element-wise `QuantizeLinearI8` (f32 in) by [`NativeQuantizeI8`]:
@@ -535,11 +545,7 @@ pub fn native_quantize(
     {
         return Ok(None);
     }
-    let mut patch = patch_once("native-quantize", &node.name);
-    let input = patch.tap_model(model, node.inputs[0])?;
-    let wire = patch.wire_node(&node.name, op, &[input])?[0];
-    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-    Ok(Some(patch))
+    replace_unary("native-quantize", model, node, op).map(Some)
 }
 
 /// Replaces tract's element-wise `LookupTable` (a 256-byte table over i8 or u8) by
@@ -563,9 +569,5 @@ pub fn native_lut(model: &TypedModel, node: &TypedNode) -> TractResult<Option<Ty
     {
         return Ok(None);
     }
-    let mut patch = patch_once("native-lut", &node.name);
-    let input = patch.tap_model(model, node.inputs[0])?;
-    let wire = patch.wire_node(&node.name, op, &[input])?[0];
-    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-    Ok(Some(patch))
+    replace_unary("native-lut", model, node, op).map(Some)
 }
