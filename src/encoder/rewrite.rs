@@ -192,18 +192,45 @@ fn patch_once(rule: &str, node: &str) -> TypedModelPatch {
     patch
 }
 
-/// A once-only patch ([`patch_once`]) putting `op` in place of `node`, on its first input.
-fn replace_unary(
+/// A once-only patch ([`patch_once`]) putting `op` in place of `node`, on its first
+/// input; `None` (the node stays) unless `op` computes the node's very output fact
+/// (datum type and shape) from that input.
+fn replace_unary<O: TypedOp>(
     rule: &str,
     model: &TypedModel,
     node: &TypedNode,
-    op: impl Into<Box<dyn TypedOp>>,
-) -> TractResult<TypedModelPatch> {
+    op: O,
+) -> TractResult<Option<TypedModelPatch>> {
+    let input_fact = model.outlet_fact(node.inputs[0])?;
+    let output_fact = model.outlet_fact(OutletId::new(node.id, 0))?;
+    match op.output_facts(&[input_fact]) {
+        Ok(facts)
+            if facts[0].datum_type == output_fact.datum_type
+                && facts[0].shape == output_fact.shape => {}
+        _ => return Ok(None),
+    }
     let mut patch = patch_once(rule, &node.name);
     let input = patch.tap_model(model, node.inputs[0])?;
     let wire = patch.wire_node(&node.name, op, &[input])?[0];
     patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-    Ok(patch)
+    Ok(Some(patch))
+}
+
+/// `node`'s conv when it is a float depthwise convolution (one filter per channel,
+/// kernel and bias as inputs) over a rank-4 f32 map: what both depthwise rules rewrite.
+fn float_depthwise<'a>(model: &TypedModel, node: &'a TypedNode) -> TractResult<Option<&'a Conv>> {
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let c = conv.input_channels();
+    let depthwise = conv.group > 1 && conv.group == c && conv.output_channels() == c;
+    Ok((depthwise
+        && conv.q_params.is_none()
+        && node.inputs.len() == 3
+        && fact.datum_type == f32::datum_type()
+        && fact.rank() == 4)
+        .then_some(conv))
 }
 
 /// The rule of the module docs: a quantized einsum over merged spatial axes.
@@ -336,20 +363,11 @@ pub fn depthwise_channels_last(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
-    let Some(conv) = node.op_as::<Conv>() else {
+    let Some(conv) = float_depthwise(model, node)? else {
         return Ok(None);
     };
     let fact = model.outlet_fact(node.inputs[0])?;
-    let c = conv.input_channels();
-    let depthwise = conv.group > 1 && conv.group == c && conv.output_channels() == c;
-    if !depthwise
-        || conv.q_params.is_some()
-        || node.inputs.len() != 3
-        || conv.pool_spec.data_format != DataFormat::NCHW
-        || fact.datum_type != f32::datum_type()
-        || fact.rank() != 4
-        || !channels_last_pays(&fact.shape)
-    {
+    if conv.pool_spec.data_format != DataFormat::NCHW || !channels_last_pays(&fact.shape) {
         return Ok(None);
     }
     let name = &node.name;
@@ -438,7 +456,7 @@ pub fn native_depthwise(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
-    let Some(conv) = node.op_as::<Conv>() else {
+    let Some(conv) = float_depthwise(model, node)? else {
         return Ok(None);
     };
     let c = conv.input_channels();
@@ -450,17 +468,7 @@ pub fn native_depthwise(
         _ => return Ok(None),
     };
     let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
-    if conv.group < 2
-        || conv.group != c
-        || conv.output_channels() != c
-        || conv.q_params.is_some()
-        || node.inputs.len() != 3
-        || fact.datum_type != f32::datum_type()
-        || fact.rank() != 4
-        || spec.kernel_shape.len() != 2
-        || !ones(&spec.strides)
-        || !ones(&spec.dilations)
-    {
+    if spec.kernel_shape.len() != 2 || !ones(&spec.strides) || !ones(&spec.dilations) {
         return Ok(None);
     }
     let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
@@ -511,12 +519,7 @@ pub fn native_depthwise(
         vec![bias[0]; c]
     };
     let op = NativeDepthwise::new(geometry, channels_last, weights, bias)?;
-    // The conv's own output fact must be what the op computes.
-    let out_fact = model.outlet_fact(OutletId::new(node.id, 0))?;
-    if op.output_facts(&[fact])?[0].shape != out_fact.shape {
-        return Ok(None);
-    }
-    replace_unary("native-depthwise", model, node, op).map(Some)
+    replace_unary("native-depthwise", model, node, op)
 }
 
 /// Replaces tract's element-wise `QuantizeLinearI8` (f32 in) by [`NativeQuantizeI8`]:
@@ -539,13 +542,8 @@ pub fn native_quantize(
         scale: q.scale,
         zero_point: q.zero_point,
     };
-    // The same output type as tract's (a plain i8, no attached quantization parameters).
-    if op.output_facts(&[fact])?[0].datum_type
-        != model.outlet_fact(OutletId::new(node.id, 0))?.datum_type
-    {
-        return Ok(None);
-    }
-    replace_unary("native-quantize", model, node, op).map(Some)
+    // Only where tract's output is a plain i8 too (no attached quantization parameters).
+    replace_unary("native-quantize", model, node, op)
 }
 
 /// Replaces tract's element-wise `LookupTable` (a 256-byte table over i8 or u8) by
@@ -560,14 +558,8 @@ pub fn native_lut(model: &TypedModel, node: &TypedNode) -> TractResult<Option<Ty
     let Ok(table) = <[u8; 256]>::try_from(lut.table.table()) else {
         return Ok(None);
     };
-    let fact = model.outlet_fact(node.inputs[0])?;
-    let op = NativeLut { table };
-    if node.inputs.len() != 1
-        || fact.is_exotic()
-        || op.output_facts(&[fact]).ok().map(|f| f[0].datum_type)
-            != Some(model.outlet_fact(OutletId::new(node.id, 0))?.datum_type)
-    {
+    if node.inputs.len() != 1 || model.outlet_fact(node.inputs[0])?.is_exotic() {
         return Ok(None);
     }
-    replace_unary("native-lut", model, node, op).map(Some)
+    replace_unary("native-lut", model, node, NativeLut { table })
 }

@@ -141,38 +141,52 @@ pub fn nhwc(
         w: weights,
         b: bias,
     };
+    match isa() {
+        // SAFETY: `isa` found AVX-512F on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { image_avx512(g, s, out) },
+        // SAFETY: `isa` found AVX2 and FMA on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2Fma => unsafe { image_avx2(g, s, out) },
+        Isa::Baseline => image::<{ cfg!(target_arch = "aarch64") }>(g, s, out),
+    }
+    Ok(())
+}
+
+/// The instruction sets [`nhwc`] has a build for.
+#[derive(Clone, Copy)]
+enum Isa {
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    #[cfg(target_arch = "x86_64")]
+    Avx2Fma,
+    /// The build's target: SSE2 on x86-64, NEON with FMA on aarch64.
+    Baseline,
+}
+
+/// The widest build this CPU runs.
+fn isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F.
-            unsafe { image_avx512(g, s, out) };
-            return Ok(());
+            return Isa::Avx512;
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has AVX2 and FMA.
-            unsafe { image_avx2(g, s, out) };
-            return Ok(());
+            return Isa::Avx2Fma;
         }
     }
-    image::<{ cfg!(target_arch = "aarch64") }>(g, s, out);
-    Ok(())
+    Isa::Baseline
 }
 
 /// Which variant [`nhwc`] runs on this CPU (for benchmark reports).
 pub fn variant() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            return "avx512f";
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return "avx2+fma";
-        }
-    }
-    if cfg!(target_arch = "aarch64") {
-        "neon+fma"
-    } else {
-        "baseline"
+    match isa() {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => "avx512f",
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2Fma => "avx2+fma",
+        Isa::Baseline if cfg!(target_arch = "aarch64") => "neon+fma",
+        Isa::Baseline => "baseline",
     }
 }
 
