@@ -4,6 +4,9 @@
 //! cross-view geo-localization for UAV Self-Positioning). Data flows one way:
 //!
 //! ```text
+//! oblique frame + gimbal pose ──rectify──▶ north-up nadir drone frame
+//!                             (rectify)
+//!
 //! drone frame ──encoder──▶ descriptor ──quantize──▶ query code ──search──▶ top-K ──localize──▶ Fix
 //!                          (descriptor)             (descriptor)           (search)            (localize)
 //!                                       satellite tiles ──▶ flash table (table)
@@ -71,6 +74,7 @@ pub mod geo;
 pub mod localize;
 pub mod metrics;
 pub mod protocol;
+pub mod rectify;
 pub mod search;
 #[cfg(feature = "sim")]
 pub mod sim;
