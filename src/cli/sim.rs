@@ -43,6 +43,11 @@ pub struct WorldArgs {
     /// direction of travel along the serpentine flight lines.
     #[arg(long)]
     pub north_up: bool,
+    /// Appearance style: 0 temperate (the original look), 1 Mediterranean dry summer,
+    /// 2 northern snow-free winter, 3 arid sandy town with a low sun and dusty haze
+    /// (meant to be held out of training). Geometry stays the seed's.
+    #[arg(long, default_value_t = 0)]
+    pub style: u8,
 }
 
 impl WorldArgs {
@@ -67,6 +72,7 @@ impl WorldArgs {
         if self.north_up {
             s.track_heading = false;
         }
+        s.style = self.style;
         s
     }
 }
@@ -94,6 +100,13 @@ pub struct SimArgs {
     /// Test locations.
     #[arg(long)]
     pub test: Option<usize>,
+    /// Oblique drone frames: off-nadir angle drawn per image in `MIN..MAX` degrees
+    /// (0 ≤ MIN ≤ MAX ≤ 60), the image centre on the location; writes `pose.csv`.
+    #[arg(long, value_parser = parse_oblique)]
+    pub oblique: Option<(f64, f64)>,
+    /// Drone yaw uniform in 0–360° instead of the track / north-up heading.
+    #[arg(long)]
+    pub any_heading: bool,
     /// Another mode.
     #[command(subcommand)]
     pub mode: Option<SimMode>,
@@ -140,6 +153,20 @@ pub struct FlightArgs {
     pub no_tiles: bool,
 }
 
+fn parse_oblique(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once("..").unwrap_or((s, s));
+    let num = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("bad angle `{v}` (want MIN..MAX degrees, e.g. 0..50)"))
+    };
+    let (lo, hi) = (num(a)?, num(b)?);
+    if !(0.0 <= lo && lo <= hi && hi <= 60.0) {
+        return Err(format!("want 0 ≤ MIN ≤ MAX ≤ 60, got {lo}..{hi}"));
+    }
+    Ok((lo, hi))
+}
+
 fn parse_gap(s: &str) -> Result<(usize, usize), String> {
     ceusp_edge::eval::flight::parse_range(s).map(|r| (r.start, r.end))
 }
@@ -157,15 +184,24 @@ pub fn run(args: SimArgs) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(n) = args.test {
         spec.test = n;
     }
+    spec.oblique_deg = args.oblique;
+    spec.any_heading = args.any_heading;
     spec.validate()?;
     eprintln!(
-        "world {:.0} m × {:.0} m at {:.2} m/px, seed {}, {} train + {} test locations → {}",
+        "world {:.0} m × {:.0} m at {:.2} m/px, seed {}, style {} ({}), {} train + {} test \
+         locations{} → {}",
         spec.area_m,
         spec.area_m,
         spec.ortho.gsd_m,
         spec.seed,
+        spec.style,
+        spec.appearance().name,
         spec.train,
         spec.test,
+        match spec.oblique_deg {
+            Some((lo, hi)) => format!(", oblique {lo}–{hi}° (pose.csv)"),
+            None => String::new(),
+        },
         out.display()
     );
     let pb = bar(spec.train + spec.test, "locations");

@@ -29,6 +29,8 @@ pub enum SimError {
     Dataset(crate::dataset::DatasetError),
     /// A location has no entry in the GPS file.
     MissingGps(String),
+    /// `DatasetSpec::style` names no style (`appearance::Style::preset`).
+    UnknownStyle(u8),
 }
 
 impl SimError {
@@ -57,6 +59,11 @@ impl fmt::Display for SimError {
             }
             SimError::Dataset(e) => write!(f, "{e}"),
             SimError::MissingGps(id) => write!(f, "location {id} has no GPS entry"),
+            SimError::UnknownStyle(n) => write!(
+                f,
+                "unknown appearance style {n} (known: 0–{})",
+                super::appearance::Style::COUNT - 1
+            ),
         }
     }
 }
@@ -74,7 +81,7 @@ impl std::error::Error for SimError {
 impl crate::Error for SimError {
     fn kind(&self) -> ErrorKind {
         match self {
-            SimError::InvalidSpec(_) => ErrorKind::InvalidInput,
+            SimError::InvalidSpec(_) | SimError::UnknownStyle(_) => ErrorKind::InvalidInput,
             SimError::Io { .. } | SimError::Image { .. } => ErrorKind::Other,
             SimError::Dataset(e) => crate::Error::kind(e),
             SimError::MissingGps(_) => ErrorKind::Corrupt,

@@ -225,7 +225,7 @@ pub fn render_flight(
     let dir = out.join("frames");
     std::fs::create_dir_all(&dir).map_err(|e| SimError::io(&dir, e))?;
     let world = World::generate(dataset.world_config());
-    let mut cache = TileCache::new(&world, dataset.ortho);
+    let mut cache = TileCache::with_style(&world, dataset.ortho, &dataset.appearance());
     let done = std::sync::atomic::AtomicUsize::new(0);
     let pinhole = dataset.pinhole();
     for chunk in frames.chunks(24) {
@@ -386,7 +386,7 @@ pub fn render_tile_grid(
     let dir = out.join("tiles");
     std::fs::create_dir_all(&dir).map_err(|e| SimError::io(&dir, e))?;
     let world = World::generate(dataset.world_config());
-    let mut cache = TileCache::new(&world, dataset.ortho);
+    let mut cache = TileCache::with_style(&world, dataset.ortho, &dataset.appearance());
     let crop = dataset.sat_crop_px.iter().copied().max().unwrap_or(0);
     let done = std::sync::atomic::AtomicUsize::new(0);
     for (c, chunk) in points.chunks(32).enumerate() {

@@ -19,9 +19,11 @@ use image::codecs::tiff::TiffEncoder;
 use image::{ExtendedColorType, ImageEncoder};
 use rayon::prelude::*;
 
-use super::appearance::Vintage;
-use super::camera::{Camera, Pinhole, Pose};
-use super::render::{self, drone_rect, satellite_rect, OrthoSpec, TileCache, TileKey};
+use super::appearance::{Style, Vintage};
+use super::camera::{Camera, Gimbal, Pinhole, Pose};
+use super::render::{
+    self, drone_rect, satellite_rect, view_rect, FarField, OrthoSpec, TileCache, TileKey,
+};
 use super::rng::Rng;
 use super::sensor::{self, SensorParams};
 use super::world::{World, WorldConfig};
@@ -74,6 +76,15 @@ pub struct DatasetSpec {
     /// lines rotated by 180°, as a camera fixed to the airframe sees them); otherwise
     /// image-up is north. The random yaw is added either way.
     pub track_heading: bool,
+    /// Appearance style ([`Style::preset`]; 0 = the original temperate look).
+    pub style: u8,
+    /// Oblique drone frames: the off-nadir angle of each frame is drawn uniformly in
+    /// this range (degrees, within 0–60), the camera is placed so that its principal ray
+    /// meets the ground at the location, and `pose.csv` records each frame's attitude.
+    /// `None`: nadir frames with the small random tilt.
+    pub oblique_deg: Option<(f64, f64)>,
+    /// Yaw uniform in 0–360° instead of the track / north-up heading rule.
+    pub any_heading: bool,
 }
 
 /// Hangzhou, near DenseUAV's campuses.
@@ -101,6 +112,9 @@ impl DatasetSpec {
             margin_m: 125.0,
             split_gap_m: 60.0,
             track_heading: true,
+            style: 0,
+            oblique_deg: None,
+            any_heading: false,
         };
         match p {
             Preset::Default => default,
@@ -153,6 +167,14 @@ impl DatasetSpec {
         if self.margin_m < 0.0 || 2.0 * self.margin_m >= self.area_m || self.split_gap_m < 0.0 {
             return bad("margin must be ≥ 0 and leave a survey area");
         }
+        if Style::preset(self.style).is_none() {
+            return Err(SimError::UnknownStyle(self.style));
+        }
+        if let Some((lo, hi)) = self.oblique_deg {
+            if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= 60.0) {
+                return bad("oblique angles must satisfy 0 ≤ min ≤ max ≤ 60°");
+            }
+        }
         Ok(())
     }
 
@@ -170,6 +192,11 @@ impl DatasetSpec {
             frame: LocalFrame::new(self.origin),
             half: self.area_m / 2.0,
         }
+    }
+
+    /// The appearance style (style 0 if `style` is unknown; `validate` rejects that).
+    pub fn appearance(&self) -> Style {
+        Style::preset(self.style).unwrap_or_else(Style::temperate)
     }
 
     /// The drone camera intrinsics.
@@ -297,15 +324,75 @@ pub fn drone_poses(spec: &DatasetSpec, loc: &Location) -> [Pose; 3] {
             x: loc.x,
             y: loc.y,
             alt: h.metres() + clip(r.normal() * 0.5, 1.5),
-            yaw_deg: if spec.track_heading {
-                loc.heading_deg
-            } else {
-                0.0
-            } + clip(r.normal() * spec.max_yaw_deg / 2.0, spec.max_yaw_deg),
+            yaw_deg: heading_base(spec, loc, h)
+                + clip(r.normal() * spec.max_yaw_deg / 2.0, spec.max_yaw_deg),
             pitch_deg: clip(r.normal() * spec.max_tilt_deg / 2.0, spec.max_tilt_deg),
             roll_deg: clip(r.normal() * spec.max_tilt_deg / 2.0, spec.max_tilt_deg),
         }
     })
+}
+
+/// The heading the random yaw is added to: the track or north, or with `any_heading` a
+/// uniform draw in 0–360° (its own stream, per image).
+fn heading_base(spec: &DatasetSpec, loc: &Location, h: Height) -> f64 {
+    if spec.any_heading {
+        Rng::keyed(spec.seed, &[0xa11d, loc.index as u64, h.metres() as u64]).range(0.0, 360.0)
+    } else if spec.track_heading {
+        loc.heading_deg
+    } else {
+        0.0
+    }
+}
+
+/// The gimbal attitudes of a location's three oblique frames (`None` for nadir
+/// datasets): off-nadir angle α uniform in the range, pitch θ = α − 90, yaw ψ uniform in
+/// 0–360° with `any_heading`, else the heading rule plus the usual random yaw, roll φ
+/// N(0, 1°) clipped to ±3°.
+pub fn drone_gimbals(spec: &DatasetSpec, loc: &Location) -> Option<[Gimbal; 3]> {
+    let (lo, hi) = spec.oblique_deg?;
+    Some(Height::ALL.map(|h| {
+        let mut r = Rng::keyed(spec.seed, &[0x0b1e, loc.index as u64, h.metres() as u64]);
+        let alpha = r.range(lo, hi);
+        let yaw = if spec.any_heading {
+            r.range(0.0, 360.0)
+        } else {
+            let j =
+                (r.normal() * spec.max_yaw_deg / 2.0).clamp(-spec.max_yaw_deg, spec.max_yaw_deg);
+            (heading_base(spec, loc, h) + j).rem_euclid(360.0)
+        };
+        let roll = r.normal().clamp(-3.0, 3.0);
+        Gimbal {
+            yaw_deg: yaw,
+            pitch_deg: alpha - 90.0,
+            roll_deg: roll,
+        }
+    }))
+}
+
+/// The three drone cameras of a location. Nadir datasets: [`drone_poses`] through
+/// [`Camera::new`]. Oblique datasets: [`drone_gimbals`] through [`Camera::from_gimbal`],
+/// the altitude of [`drone_poses`], and the camera `alt·tan α` from the location,
+/// opposite to the yaw heading, so that the image centre's ray meets the ground at the
+/// location (whose GPS line and satellite crops stay the image centre's ground truth).
+pub fn drone_cameras(spec: &DatasetSpec, loc: &Location) -> [Camera; 3] {
+    let poses = drone_poses(spec, loc);
+    match drone_gimbals(spec, loc) {
+        None => poses.map(|p| Camera::new(spec.pinhole(), p)),
+        Some(g) => [0usize, 1, 2].map(|h| {
+            let (g, alt) = (g[h], poses[h].alt);
+            let d = alt * g.off_nadir_deg().to_radians().tan();
+            let psi = g.yaw_deg.to_radians();
+            Camera::from_gimbal(
+                spec.pinhole(),
+                loc.x - psi.sin() * d,
+                loc.y - psi.cos() * d,
+                alt,
+                g.yaw_deg,
+                g.pitch_deg,
+                g.roll_deg,
+            )
+        }),
+    }
 }
 
 /// The rendered images of one location (RGB8, row-major).
@@ -313,8 +400,8 @@ pub fn drone_poses(spec: &DatasetSpec, loc: &Location) -> [Pose; 3] {
 pub struct LocationImages {
     /// Satellite crops `[height][vintage]` (current, old).
     pub satellite: [[Vec<u8>; 2]; 3],
-    /// Drone images per height, with their poses and sensor settings.
-    pub drone: [(Vec<u8>, Pose, SensorParams); 3],
+    /// Drone images per height, with their cameras and sensor settings.
+    pub drone: [(Vec<u8>, Camera, SensorParams); 3],
 }
 
 /// The tile keys a location's views read.
@@ -328,9 +415,12 @@ pub fn tile_keys(
     let r = satellite_rect(&spec.ortho, loc.x, loc.y, crop);
     keys.extend(cache.keys_for(Vintage::Current, r));
     keys.extend(cache.keys_for(Vintage::Old, r));
-    for pose in drone_poses(spec, loc) {
-        let cam = Camera::new(spec.pinhole(), pose);
-        keys.extend(cache.keys_for(Vintage::Drone, drone_rect(&cam)));
+    for cam in drone_cameras(spec, loc) {
+        let rect = match cam.gimbal {
+            None => drone_rect(&cam),
+            Some(_) => view_rect(&cam, &FarField::for_altitude(cam.pose.alt), spec.area_m),
+        };
+        keys.extend(cache.keys_for(Vintage::Drone, rect));
     }
 }
 
@@ -342,14 +432,25 @@ pub fn render_drone(
     sensor: &SensorParams,
     noise_key: &[u64],
 ) -> Vec<u8> {
-    let cam = Camera::new(pinhole, pose);
+    render_camera(cache, &Camera::new(pinhole, pose), sensor, noise_key)
+}
+
+/// Renders a drone frame from a camera (tiles must be resident) and develops it. Gimbal
+/// cameras get the oblique far-field rule ([`FarField::for_altitude`]).
+pub fn render_camera(
+    cache: &TileCache<'_>,
+    cam: &Camera,
+    sensor: &SensorParams,
+    noise_key: &[u64],
+) -> Vec<u8> {
     let scene = cache.scene(Vintage::Drone);
-    let raw = render::drone_view(&scene, &cache.mosaic(Vintage::Drone), &cam);
+    let far = cam.gimbal.map(|_| FarField::for_altitude(cam.pose.alt));
+    let raw = render::drone_view_with(&scene, &cache.mosaic(Vintage::Drone), cam, far.as_ref());
     let mut rng = Rng::keyed(cache.scene(Vintage::Drone).world.config.seed, noise_key);
     sensor::develop(
         raw,
-        pinhole.width as usize,
-        pinhole.height as usize,
+        cam.intrinsics.width as usize,
+        cam.intrinsics.height as usize,
         sensor,
         &mut rng,
     )
@@ -371,18 +472,17 @@ pub fn render_location(
         )
     };
     let satellite = [0, 1, 2].map(|h| [sat(h, Vintage::Current), sat(h, Vintage::Old)]);
-    let poses = drone_poses(spec, loc);
+    let cams = drone_cameras(spec, loc);
     let drone = [0usize, 1, 2].map(|h| {
         let mut r = Rng::keyed(spec.seed, &[0x5e75, loc.index as u64, h as u64]);
         let params = SensorParams::draw(&mut r);
-        let img = render_drone(
+        let img = render_camera(
             cache,
-            spec.pinhole(),
-            poses[h],
+            &cams[h],
             &params,
             &[0x4015e, loc.index as u64, h as u64],
         );
-        (img, poses[h], params)
+        (img, cams[h], params)
     });
     LocationImages { satellite, drone }
 }
@@ -499,6 +599,8 @@ pub fn gps_entries(spec: &DatasetSpec, loc: &Location) -> Vec<GpsEntry> {
         Split::Train => denseuav::TRAIN_DRONE,
         Split::Test => denseuav::QUERY_DRONE,
     };
+    // The image centre's ground point: the drone's position at nadir, the location (not
+    // the camera, which stands off) for oblique frames.
     drone_poses(spec, loc)
         .iter()
         .zip(Height::ALL)
@@ -506,6 +608,39 @@ pub fn gps_entries(spec: &DatasetSpec, loc: &Location) -> Vec<GpsEntry> {
             path: format!("{dir}/{}/{}", loc.id, DenseView::Drone(h).file_name()),
             position: geo.to_geo(pose.x, pose.y),
             height_m: (pose.alt * 100.0).round() / 100.0,
+        })
+        .collect()
+}
+
+/// Header of `pose.csv`.
+pub const POSE_HEADER: &str = "file,pitch,roll,yaw,agl_m,camera";
+
+/// Name of the pose file at the dataset root (oblique datasets).
+pub const POSE_FILE: &str = "pose.csv";
+
+/// The `pose.csv` rows of a location (oblique datasets; empty for nadir ones): the file
+/// relative to the dataset root, the gimbal pitch, roll and yaw in degrees, the height
+/// above ground and the camera (`hfov:<degrees>`).
+pub fn pose_rows(spec: &DatasetSpec, loc: &Location) -> Vec<String> {
+    let dir = match loc.split {
+        Split::Train => denseuav::TRAIN_DRONE,
+        Split::Test => denseuav::QUERY_DRONE,
+    };
+    drone_cameras(spec, loc)
+        .iter()
+        .zip(Height::ALL)
+        .filter_map(|(cam, h)| {
+            let g = cam.gimbal?;
+            Some(format!(
+                "{dir}/{}/{},{:.6},{:.6},{:.6},{:.6},hfov:{}",
+                loc.id,
+                DenseView::Drone(h).file_name(),
+                g.pitch_deg,
+                g.roll_deg,
+                g.yaw_deg,
+                cam.pose.alt,
+                spec.hfov_deg
+            ))
         })
         .collect()
 }
@@ -530,7 +665,7 @@ pub fn generate_dataset(
     }
     let world = World::generate(spec.world_config());
     let world_s = t0.elapsed().as_secs_f64();
-    let mut cache = TileCache::new(&world, spec.ortho);
+    let mut cache = TileCache::with_style(&world, spec.ortho, &spec.appearance());
     let total = locations.len();
     let done = AtomicUsize::new(0);
     let images = AtomicUsize::new(0);
@@ -592,6 +727,18 @@ pub fn generate_dataset(
         (denseuav::GPS_TEST, &test),
     ] {
         write_entries(&out.join(name), entries)?;
+    }
+    if spec.oblique_deg.is_some() {
+        let mut csv = String::from(POSE_HEADER);
+        csv.push('\n');
+        for loc in &locations {
+            for row in pose_rows(spec, loc) {
+                csv.push_str(&row);
+                csv.push('\n');
+            }
+        }
+        let path = out.join(POSE_FILE);
+        fs::write(&path, csv).map_err(|e| SimError::io(&path, e))?;
     }
     let spacing_m = if locations.len() > 1 {
         (locations[1].y - locations[0].y).abs()
@@ -669,6 +816,306 @@ mod tests {
         assert!((x - 123.4).abs() < 0.02 && (y - 1500.0).abs() < 0.02);
         assert_eq!(g.to_geo(800.0, 800.0), spec.origin);
     }
+
+    /// FNV-1a over the dataset's files (sorted by path: name, length, bytes).
+    fn tree_hash(root: &Path) -> (u64, usize) {
+        fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, Vec<u8>)>) {
+            for e in fs::read_dir(dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    walk(root, &p, out);
+                } else {
+                    let rel = p
+                        .strip_prefix(root)
+                        .unwrap()
+                        .to_string_lossy()
+                        .replace('\\', "/");
+                    out.push((rel, fs::read(&p).unwrap()));
+                }
+            }
+        }
+        let mut files = Vec::new();
+        walk(root, root, &mut files);
+        files.sort();
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let mut eat = |b: &[u8]| {
+            for &x in b {
+                h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
+            }
+        };
+        for (name, bytes) in &files {
+            eat(name.as_bytes());
+            eat(&(bytes.len() as u64).to_le_bytes());
+            eat(bytes);
+        }
+        (h, files.len())
+    }
+
+    fn small_spec(seed: u64) -> DatasetSpec {
+        DatasetSpec {
+            area_m: 420.0,
+            train: 3,
+            test: 2,
+            split_gap_m: 40.0,
+            ..DatasetSpec::preset(Preset::Tiny, seed)
+        }
+    }
+
+    fn tmp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("ceusp-layout-{tag}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        d
+    }
+
+    /// Style 0, nadir: the files are byte-identical to those of the generator before
+    /// styles and oblique frames existed (hash recorded from that version).
+    #[test]
+    fn style0_nadir_output_is_unchanged() {
+        let dir = tmp("ref");
+        generate_dataset(&small_spec(7), &dir, &|_, _| {}).unwrap();
+        let (h, n) = tree_hash(&dir);
+        assert!(!dir.join(POSE_FILE).exists());
+        let _ = fs::remove_dir_all(&dir);
+        eprintln!("reference: {h:#018x} over {n} files");
+        assert_eq!((h, n), (REF_HASH, REF_FILES));
+    }
+
+    /// The same for a short flight (its frames and trajectory.csv).
+    #[test]
+    fn style0_flight_output_is_unchanged() {
+        use crate::sim::flight::{render_flight, FlightSpec, Waypoint};
+        let spec = small_spec(7);
+        let flight = FlightSpec {
+            waypoints: vec![
+                Waypoint {
+                    x: 200.0,
+                    y: 180.0,
+                    alt: 80.0,
+                },
+                Waypoint {
+                    x: 230.0,
+                    y: 200.0,
+                    alt: 90.0,
+                },
+            ],
+            ..FlightSpec::default_for(&spec)
+        };
+        let dir = tmp("flight");
+        render_flight(&spec, &flight, &dir, &|_, _| {}).unwrap();
+        let (h, n) = tree_hash(&dir);
+        let _ = fs::remove_dir_all(&dir);
+        eprintln!("flight reference: {h:#018x} over {n} files");
+        assert_eq!((h, n), (REF_FLIGHT_HASH, REF_FLIGHT_FILES));
+    }
+
+    /// Mean RGB of one location's nine images (two satellite vintages and the drone).
+    fn mean_colour(spec: &DatasetSpec, world: &World, loc: &Location) -> [f64; 3] {
+        let mut cache = TileCache::with_style(world, spec.ortho, &spec.appearance());
+        let mut keys = BTreeSet::new();
+        tile_keys(spec, &cache, loc, &mut keys);
+        cache.retain_exactly(&keys);
+        let imgs = render_location(spec, &cache, loc);
+        let mut acc = [0.0f64; 3];
+        let mut n = 0usize;
+        let all = imgs
+            .satellite
+            .iter()
+            .flatten()
+            .chain(imgs.drone.iter().map(|d| &d.0));
+        for img in all {
+            for p in img.chunks_exact(3) {
+                for k in 0..3 {
+                    acc[k] += p[k] as f64;
+                }
+                n += 1;
+            }
+        }
+        acc.map(|v| v / n as f64)
+    }
+
+    #[test]
+    fn styles_change_the_look_not_the_layout() {
+        let base = small_spec(5);
+        let world = World::generate(base.world_config());
+        let locs = plan_locations(&base).unwrap();
+        let loc = &locs[3];
+        let means: Vec<[f64; 3]> = (0..Style::COUNT)
+            .map(|style| {
+                mean_colour(
+                    &DatasetSpec {
+                        style,
+                        ..base.clone()
+                    },
+                    &world,
+                    loc,
+                )
+            })
+            .collect();
+        for (i, a) in means.iter().enumerate() {
+            for b in &means[i + 1..] {
+                let d: f64 = (0..3).map(|k| (a[k] - b[k]).abs()).sum();
+                assert!(d > 12.0, "styles too alike: {means:?}");
+            }
+        }
+        // The held-out arid style is sandy and warm: red above blue by a margin.
+        let arid = means[3];
+        assert!(arid[0] - arid[2] > 20.0, "{arid:?}");
+        // Same locations and GPS whatever the style.
+        let s3 = DatasetSpec {
+            style: 3,
+            ..base.clone()
+        };
+        assert_eq!(plan_locations(&s3).unwrap(), locs);
+        assert_eq!(gps_entries(&s3, loc), gps_entries(&base, loc));
+    }
+
+    #[test]
+    fn unknown_style_and_bad_oblique_ranges_are_rejected() {
+        let s = DatasetSpec {
+            style: Style::COUNT,
+            ..DatasetSpec::preset(Preset::Tiny, 1)
+        };
+        assert!(matches!(s.validate(), Err(SimError::UnknownStyle(4))));
+        for bad in [(10.0, 5.0), (-1.0, 5.0), (0.0, 61.0), (f64::NAN, 5.0)] {
+            let s = DatasetSpec {
+                oblique_deg: Some(bad),
+                ..DatasetSpec::preset(Preset::Tiny, 1)
+            };
+            assert!(
+                matches!(s.validate(), Err(SimError::InvalidSpec(_))),
+                "{bad:?}"
+            );
+        }
+        for good in [(0.0, 0.0), (0.0, 60.0), (20.0, 20.0)] {
+            let s = DatasetSpec {
+                oblique_deg: Some(good),
+                any_heading: true,
+                style: 3,
+                ..DatasetSpec::preset(Preset::Tiny, 1)
+            };
+            s.validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn oblique_cameras_look_at_their_location() {
+        let spec = DatasetSpec {
+            oblique_deg: Some((5.0, 50.0)),
+            any_heading: true,
+            ..DatasetSpec::preset(Preset::Default, 3)
+        };
+        let locs = plan_locations(&spec).unwrap();
+        let mut yaws = Vec::new();
+        for loc in locs.iter().step_by(37) {
+            let poses = drone_poses(&spec, loc);
+            for (cam, pose) in drone_cameras(&spec, loc).iter().zip(poses) {
+                let g = cam.gimbal.expect("oblique cameras have a gimbal");
+                let (gx, gy) = cam.principal_ground_point().unwrap();
+                assert!((gx - loc.x).abs() < 1e-6 && (gy - loc.y).abs() < 1e-6);
+                assert!((-85.0..=-40.0).contains(&g.pitch_deg), "{g:?}");
+                assert!(g.roll_deg.abs() <= 3.0 && (0.0..360.0).contains(&g.yaw_deg));
+                assert_eq!(cam.pose.alt, pose.alt);
+                let off = ((cam.pose.x - loc.x).powi(2) + (cam.pose.y - loc.y).powi(2)).sqrt();
+                let want = pose.alt * g.off_nadir_deg().to_radians().tan();
+                assert!((off - want).abs() < 1e-9);
+                yaws.push(g.yaw_deg);
+            }
+        }
+        // Any heading: yaws spread over the circle.
+        assert!(yaws.iter().any(|&y| y < 90.0) && yaws.iter().any(|&y| y > 270.0));
+        // Without any_heading the yaw follows the track (± the random yaw).
+        let track = DatasetSpec {
+            any_heading: false,
+            ..spec.clone()
+        };
+        for loc in locs.iter().step_by(101) {
+            for cam in drone_cameras(&track, loc) {
+                let g = cam.gimbal.unwrap();
+                let d = (g.yaw_deg - loc.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+                assert!(d.abs() <= spec.max_yaw_deg + 1e-9, "{g:?} {loc:?}");
+            }
+        }
+        // Nadir datasets have no gimbal and no pose rows.
+        let nadir = DatasetSpec::preset(Preset::Default, 3);
+        assert!(drone_cameras(&nadir, &locs[0])
+            .iter()
+            .all(|c| c.gimbal.is_none()));
+        assert!(pose_rows(&nadir, &locs[0]).is_empty());
+    }
+
+    #[test]
+    fn oblique_view_rect_covers_every_hit() {
+        let spec = DatasetSpec {
+            oblique_deg: Some((55.0, 60.0)),
+            any_heading: true,
+            ..DatasetSpec::preset(Preset::Tiny, 2)
+        };
+        let world = World::generate(spec.world_config());
+        let cache = TileCache::new(&world, spec.ortho);
+        let scene = cache.scene(Vintage::Drone);
+        for loc in plan_locations(&spec).unwrap().iter().step_by(4) {
+            for cam in drone_cameras(&spec, loc) {
+                let far = FarField::for_altitude(cam.pose.alt);
+                let r = view_rect(&cam, &far, spec.area_m);
+                let mut sky = 0;
+                for j in (0..spec.drone_px).step_by(7) {
+                    for i in (0..spec.drone_px).step_by(7) {
+                        let d = cam.ray(i as f64 + 0.5, j as f64 + 0.5);
+                        let hn = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                        match scene.cast_within(cam.centre(), d, far.max_dist_m / hn) {
+                            Some(render::Hit::Top(p)) | Some(render::Hit::Facade { p, .. }) => {
+                                let inside_world = (0.0..=spec.area_m).contains(&p[0])
+                                    && (0.0..=spec.area_m).contains(&p[1]);
+                                let inside_rect =
+                                    p[0] >= r.0 && p[0] <= r.2 && p[1] >= r.1 && p[1] <= r.3;
+                                assert!(!inside_world || inside_rect, "{p:?} {r:?}");
+                            }
+                            None => sky += 1,
+                        }
+                    }
+                }
+                // At 55–60° off nadir the top of the frame is above the horizon.
+                assert!(sky > 0);
+            }
+        }
+    }
+
+    #[test]
+    fn oblique_dataset_writes_one_pose_row_per_drone_image() {
+        let spec = DatasetSpec {
+            oblique_deg: Some((0.0, 50.0)),
+            any_heading: true,
+            style: 3,
+            ..small_spec(9)
+        };
+        let dir = tmp("oblique");
+        let report = generate_dataset(&spec, &dir, &|_, _| {}).unwrap();
+        assert_eq!(report.images, 5 * 9 + 3 * 6);
+        let text = fs::read_to_string(dir.join(POSE_FILE)).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some(POSE_HEADER));
+        let rows: Vec<&str> = lines.collect();
+        assert_eq!(rows.len(), (spec.train + spec.test) * 3);
+        let gps = fs::read_to_string(dir.join(denseuav::GPS_ALL)).unwrap();
+        for row in &rows {
+            let f: Vec<&str> = row.split(',').collect();
+            assert_eq!(f.len(), 6, "{row}");
+            assert!(dir.join(f[0]).is_file(), "{row}");
+            assert!(gps.contains(f[0]), "{row}");
+            let v: Vec<f64> = f[1..5].iter().map(|x| x.parse().unwrap()).collect();
+            assert!((-90.0..=-40.0).contains(&v[0]), "{row}");
+            assert!(v[1].abs() <= 3.0 && (0.0..360.0).contains(&v[2]), "{row}");
+            assert!((75.0..=105.0).contains(&v[3]), "{row}");
+            assert_eq!(f[5], "hfov:77.32");
+        }
+        assert!(rows.iter().any(|r| r.starts_with("test/query_drone/")));
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    const REF_FLIGHT_HASH: u64 = 0x9afb_aca2_05ca_5e9f;
+    const REF_FLIGHT_FILES: usize = 5;
+    const REF_HASH: u64 = 0x511e_9548_3620_794d;
+    const REF_FILES: usize = 66;
 
     #[test]
     fn bad_specs_are_rejected() {

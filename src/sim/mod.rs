@@ -3,10 +3,12 @@
 //!
 //! - [`world`]: the vector scene (roads, blocks, buildings, trees, cars, water) and its
 //!   spatial index;
-//! - [`appearance`]: epochs (current / `_old` satellite vintages, drone campaign) and materials;
+//! - [`appearance`]: epochs (current / `_old` satellite vintages, drone campaign), materials,
+//!   and styles (the look of a whole dataset: `DatasetSpec::style`);
 //! - [`render`]: orthophoto tiles, satellite crops, perspective drone views;
-//! - [`camera`], [`sensor`]: the drone camera and imaging chain;
-//! - [`layout`]: location sampling and the DenseUAV-layout writer;
+//! - [`camera`], [`sensor`]: the drone camera (nadir pose or gimbal attitude) and imaging chain;
+//! - [`layout`]: location sampling and the DenseUAV-layout writer (with `pose.csv` for
+//!   oblique frames);
 //! - [`flight`]: continuous trajectories with per-frame ground truth;
 //! - [`baseline`]: non-learned descriptors that calibrate the task's difficulty.
 //!

@@ -11,13 +11,17 @@
 //! that lands on a roof, crown or ground point takes its colour from the drone epoch's
 //! orthophoto at that point (a true orthophoto holds exactly the top surface's colour
 //! there); facades, which no orthophoto shows, are shaded directly.
+//!
+//! Oblique views ([`drone_view_with`] and a [`FarField`]) follow rays up to a horizontal
+//! distance; beyond it, above the horizon and outside the world they show a flat haze
+//! colour, and their tiles come from the frustum's ground intersection ([`view_rect`]).
 
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::appearance::{self, Epoch, Vintage};
+use super::appearance::{self, Epoch, Style, Vintage};
 use super::camera::Camera;
 use super::geom::{ray_ellipsoid, ray_prism, Face, V3};
 use super::world::{Ground, World, CELL_M};
@@ -152,7 +156,7 @@ impl Scene<'_> {
             }
             for &ti in w.tree_grid.cell(cx, cy) {
                 let t = &w.trees[ti as usize];
-                if t.crown_z + t.rz <= p[2] {
+                if t.crown_z + t.rz <= p[2] || !self.epoch.has_tree(ti) {
                     continue;
                 }
                 if let Some(th) = ray_ellipsoid(p, s, [t.x, t.y, t.crown_z], t.r, t.rz) {
@@ -183,7 +187,7 @@ impl Scene<'_> {
         for &ti in w.tree_grid.at(x, y) {
             let t = &w.trees[ti as usize];
             let d2 = (x - t.x).powi(2) + (y - t.y).powi(2);
-            if d2 < t.r * t.r {
+            if d2 < t.r * t.r && self.epoch.has_tree(ti) {
                 let tz = t.crown_z + t.rz * (1.0 - d2 / (t.r * t.r)).sqrt();
                 if tz > z {
                     z = tz;
@@ -226,7 +230,7 @@ impl Scene<'_> {
                 let a = if matches!(g, Ground::Road { .. }) {
                     appearance::ground_albedo(w, self.epoch, g, x, y)
                 } else {
-                    site_albedo(w, x, y)
+                    site_albedo(w, self.epoch, x, y)
                 };
                 (a, up, z, 0)
             }
@@ -273,9 +277,22 @@ impl Scene<'_> {
 
     /// The nearest surface along a ray from a camera above the scene.
     pub fn cast(&self, o: V3, d: V3) -> Hit {
-        let w = self.world;
         if d[2] >= -1e-6 {
             return Hit::Top([o[0] + d[0] * 1e4, o[1] + d[1] * 1e4, 0.0]);
+        }
+        self.cast_within(o, d, f64::INFINITY).unwrap_or(Hit::Top([
+            o[0] + d[0] * 1e4,
+            o[1] + d[1] * 1e4,
+            0.0,
+        ]))
+    }
+
+    /// The nearest surface along a ray up to ray parameter `t_max`, or `None` if the ray
+    /// meets nothing (nor the ground) before it.
+    pub fn cast_within(&self, o: V3, d: V3, t_max: f64) -> Option<Hit> {
+        let w = self.world;
+        if d[2] >= -1e-6 && o[2] > w.max_height + 0.1 {
+            return None;
         }
         let zmax = w.max_height + 0.1;
         let t0 = if o[2] > zmax {
@@ -283,10 +300,15 @@ impl Scene<'_> {
         } else {
             0.0
         };
-        let tg = o[2] / -d[2];
+        // A ray that never comes down ends at `t_max` (it can still meet a wall).
+        let tg = if d[2] < -1e-12 {
+            o[2] / -d[2]
+        } else {
+            f64::INFINITY
+        };
         let mut best_t = tg;
         let mut best: Option<(u32, Face)> = None;
-        walk_cells(o, d, t0, tg, |cx, cy, _t_in, t_out| {
+        walk_cells(o, d, t0, tg.min(t_max), |cx, cy, _t_in, t_out| {
             // The ray is lowest where it leaves the cell: objects below that are missed.
             let z_low = o[2] + d[2] * t_out;
             for &bi in w.building_grid.cell(cx, cy) {
@@ -303,7 +325,7 @@ impl Scene<'_> {
             }
             for &ti in w.tree_grid.cell(cx, cy) {
                 let t = &w.trees[ti as usize];
-                if t.crown_z + t.rz < z_low {
+                if t.crown_z + t.rz < z_low || !self.epoch.has_tree(ti) {
                     continue;
                 }
                 if let Some(th) = ray_ellipsoid(o, d, [t.x, t.y, t.crown_z], t.r, t.rz) {
@@ -315,15 +337,18 @@ impl Scene<'_> {
             }
             best_t > t_out
         });
+        if best_t > t_max || !best_t.is_finite() {
+            return None;
+        }
         let p = [
             o[0] + d[0] * best_t,
             o[1] + d[1] * best_t,
             o[2] + d[2] * best_t,
         ];
-        match best {
+        Some(match best {
             Some((index, face @ Face::Side { .. })) => Hit::Facade { p, index, face },
             _ => Hit::Top(p),
-        }
+        })
     }
 
     /// Display colour of a facade point.
@@ -332,15 +357,16 @@ impl Scene<'_> {
         let Face::Side { nx, ny, along } = face else {
             return [0.5; 3];
         };
-        let a = appearance::facade_albedo(b, along, p[2]);
+        let a = appearance::facade_albedo(self.epoch, b, along, p[2]);
         let l = self.light([nx, ny, 0.0], 1.0);
         self.epoch.grade([a[0] * l[0], a[1] * l[1], a[2] * l[2]])
     }
 }
 
-fn site_albedo(w: &World, x: f64, y: f64) -> [f32; 3] {
+fn site_albedo(w: &World, epoch: &Epoch, x: f64, y: f64) -> [f32; 3] {
     let k = 0.85 + 0.3 * super::noise::fbm(w.config.seed ^ 0x517e, x, y, 5.0, 3);
-    [0.56 * k, 0.47 * k, 0.37 * k]
+    let s = epoch.materials.site;
+    [s[0] * k, s[1] * k, s[2] * k]
 }
 
 /// One rendered orthophoto tile: RGB8, row 0 at the north edge.
@@ -412,9 +438,14 @@ pub struct TileCache<'a> {
 }
 
 impl<'a> TileCache<'a> {
-    /// An empty cache.
+    /// An empty cache (style 0).
     pub fn new(world: &'a World, spec: OrthoSpec) -> Self {
-        let epochs = Vintage::ALL.map(|v| Epoch::new(v, world.config.seed));
+        Self::with_style(world, spec, &Style::temperate())
+    }
+
+    /// An empty cache whose vintages are seen in `style`.
+    pub fn with_style(world: &'a World, spec: OrthoSpec, style: &Style) -> Self {
+        let epochs = Vintage::ALL.map(|v| Epoch::styled(v, world.config.seed, style));
         TileCache {
             world,
             epochs,
@@ -706,8 +737,119 @@ pub fn drone_rect(cam: &Camera) -> Rect {
     (x0 - 2.0, y0 - 2.0, x1 + 2.0, y1 + 2.0)
 }
 
+/// How an oblique view ends: rays are followed up to a horizontal distance from the
+/// camera; what lies farther, above the horizon or outside the world is a flat haze
+/// colour (the epoch's `far_rgb`), blended in linearly from `fog_start_m`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FarField {
+    /// Horizontal distance from the camera beyond which nothing is rendered, metres.
+    pub max_dist_m: f64,
+    /// Horizontal distance where the haze starts, metres.
+    pub fog_start_m: f64,
+}
+
+impl FarField {
+    /// The rule for a camera at height `alt`: haze from 3× to 4× the height.
+    pub fn for_altitude(alt: f64) -> FarField {
+        FarField {
+            max_dist_m: 4.0 * alt,
+            fog_start_m: 3.0 * alt,
+        }
+    }
+}
+
+/// The world rectangle an oblique view samples: where the frustum meets the ground within
+/// the far distance (the image border sampled densely, rays clamped at `max_dist_m`),
+/// with the camera's own position (roofs between it and the ground hits), a margin, and
+/// clipped to the world.
+pub fn view_rect(cam: &Camera, far: &FarField, world_size_m: f64) -> Rect {
+    let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
+    let (cx, cy, alt) = (cam.pose.x, cam.pose.y, cam.pose.alt);
+    let (mut x0, mut y0, mut x1, mut y1) = (cx, cy, cx, cy);
+    const N: usize = 32;
+    let mut add = |px: f64, py: f64| {
+        let d = cam.ray(px, py);
+        let hn = (d[0] * d[0] + d[1] * d[1]).sqrt();
+        let t = if d[2] < -1e-9 && alt / -d[2] * hn <= far.max_dist_m {
+            alt / -d[2]
+        } else if hn > 1e-12 {
+            far.max_dist_m / hn
+        } else {
+            return;
+        };
+        let (x, y) = (cx + d[0] * t, cy + d[1] * t);
+        x0 = x0.min(x);
+        y0 = y0.min(y);
+        x1 = x1.max(x);
+        y1 = y1.max(y);
+    };
+    for k in 0..=N {
+        let f = k as f64 / N as f64;
+        add(f * w, 0.0);
+        add(f * w, h);
+        add(0.0, f * h);
+        add(w, f * h);
+    }
+    // Between border samples the clamped edge is an arc: cover its bulge.
+    let m = 2.0 + 0.01 * far.max_dist_m;
+    let clip = |v: f64| v.clamp(-1.0, world_size_m + 1.0);
+    (clip(x0 - m), clip(y0 - m), clip(x1 + m), clip(y1 + m))
+}
+
 /// Renders a drone view (display values 0–255 as `f32`, before the sensor model).
 pub fn drone_view(scene: &Scene<'_>, ortho: &Mosaic<'_>, cam: &Camera) -> Vec<[f32; 3]> {
+    drone_view_with(scene, ortho, cam, None)
+}
+
+/// [`drone_view`], with a far-field rule for oblique views (`None`: the nadir renderer).
+pub fn drone_view_with(
+    scene: &Scene<'_>,
+    ortho: &Mosaic<'_>,
+    cam: &Camera,
+    far: Option<&FarField>,
+) -> Vec<[f32; 3]> {
+    let Some(far) = far else {
+        return nadir_view(scene, ortho, cam);
+    };
+    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+    let o = cam.centre();
+    let size = scene.world.config.size_m;
+    let sky = scene.epoch.far_rgb.map(|v| v * 255.0);
+    let span = (far.max_dist_m - far.fog_start_m).max(1e-9);
+    let mut out = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            let d = cam.ray(i as f64 + 0.5, j as f64 + 0.5);
+            let hn = (d[0] * d[0] + d[1] * d[1]).sqrt();
+            let t_max = if hn > 1e-12 {
+                far.max_dist_m / hn
+            } else {
+                f64::INFINITY
+            };
+            let hit = scene.cast_within(o, d, t_max);
+            let (c, p) = match hit {
+                Some(Hit::Top(p)) => (ortho.sample_world(p[0], p[1]), p),
+                Some(Hit::Facade { p, index, face }) => {
+                    (scene.facade_colour(index, face, p).map(|v| v * 255.0), p)
+                }
+                None => {
+                    out.push(sky);
+                    continue;
+                }
+            };
+            if !(0.0..=size).contains(&p[0]) || !(0.0..=size).contains(&p[1]) {
+                out.push(sky);
+                continue;
+            }
+            let dist = ((p[0] - o[0]).powi(2) + (p[1] - o[1]).powi(2)).sqrt();
+            let f = (((dist - far.fog_start_m) / span).clamp(0.0, 1.0)) as f32;
+            out.push(appearance::lerp3(c, sky, f));
+        }
+    }
+    out
+}
+
+fn nadir_view(scene: &Scene<'_>, ortho: &Mosaic<'_>, cam: &Camera) -> Vec<[f32; 3]> {
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let o = cam.centre();
     let mut out = Vec::with_capacity((w * h) as usize);
