@@ -1,26 +1,30 @@
 #!/usr/bin/env bash
-# The bundled edge model, end to end: train (cpu preset) -> export f32 ONNX ->
-# int8 PTQ -> the quantization report with the Rust pipeline (ceusp report) -> model cards.
+# The bundled edge model, end to end: train (edge preset: ImageNet EfficientNet-Lite0,
+# frozen) -> pick the epoch on a proxy split -> export f32 ONNX -> int8 PTQ -> the
+# quantization report with the Rust pipeline (ceusp report) -> model cards.
 #
-#   bash models/train_bundled.sh DATA [EPOCHS]
+#   bash models/train_bundled.sh DATA SELECT [EPOCHS]
 #
 # DATA is a dataset root in DenseUAV layout (the sim's output, or the real
-# DenseUAV). EPOCHS defaults to the cpu preset's 60. Re-running resumes the
-# training run from its last.pt. Environment:
+# DenseUAV). SELECT is the split the epoch is chosen on: not the training world and
+# not a split you report (the bundled model: a held-out-style sim area,
+# `ceusp sim --style 3 --seed 12 --train 50 --test 150`). EPOCHS defaults to 10.
+# Re-running resumes the training run from its last.pt. Environment:
 #   CEUSP_RUN     training run dir       (default models/runs/edge)
 #   CEUSP_BUNDLE  where artifacts go     (default models/bundled)
 #   CEUSP_VENV    the venv of setup.sh   (default ~/.cache/ceusp-edge/venv)
 #   CEUSP_SEED    training seed          (default 0)
 set -euo pipefail
 
-if [[ $# -lt 1 ]]; then
-    sed -n '2,15p' "$0"
+if [[ $# -lt 2 ]]; then
+    sed -n '2,19p' "$0"
     exit 2
 fi
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 data="$(realpath "$1")"
-epochs="${2:-60}"
-run="${CEUSP_RUN:-$here/runs/edge}"
+select="$(realpath "$2")"
+epochs="${3:-10}"
+run="${CEUSP_RUN:-$here/runs/edge_lite0}"
 dest="${CEUSP_BUNDLE:-$here/bundled}"
 seed="${CEUSP_SEED:-0}"
 venv="${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}"
@@ -40,8 +44,12 @@ step() {
     "$@"
 }
 
-step "$py" -m ceusp.train --data "$data" --out "$run" --preset cpu --epochs "$epochs" --seed "$seed" --resume
-step "$py" -m ceusp.export --checkpoint "$run/model.pt" --out "$dest/${name}_f32.onnx"
+step "$py" -m ceusp.train --data "$data" --out "$run" --preset edge --epochs "$epochs" --fss-every 3 --keep-epochs \
+    --no-final-eval --seed "$seed" --resume
+step "$py" -m ceusp.select --data "$select" --checkpoints "$run/epochs" --out "$run/select.json"
+best="$run/epochs/$("$py" -c 'import json,sys; print(json.load(open(sys.argv[1]))["best"])' "$run/select.json")"
+cp "$best" "$dest/${name}.head.pt"   # what ceusp.adapt starts from (RCA + heads; the backbone is the pip package's)
+step "$py" -m ceusp.export --checkpoint "$best" --out "$dest/${name}_f32.onnx"
 step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --out "$dest/${name}_int8.onnx" \
     --report "$dest/${name}_int8.quant.json"
 # Test-split metrics through the shipped path: the Rust pipeline (tract, the core's
@@ -55,8 +63,9 @@ step cargo run --release --manifest-path "$root/Cargo.toml" --features cli --bin
 card_args=()
 for c in "${commands[@]}"; do card_args+=(--command "$c"); done
 "$py" -m ceusp.card --model "$dest/${name}_f32.onnx" --run "$run" \
-    --rust-eval "$dest/report/eval.json" --config "f32 model · f32 descriptors" "${card_args[@]}"
+    --rust-eval "$dest/report/eval.json" --config "f32 model · f32 descriptors" --selection "$run/select.json" \
+    "${card_args[@]}"
 "$py" -m ceusp.card --model "$dest/${name}_int8.onnx" --run "$run" \
     --rust-eval "$dest/report/eval.json" --config "int8 model · f32 descriptors" \
-    --quant-report "$dest/${name}_int8.quant.json" "${card_args[@]}"
+    --quant-report "$dest/${name}_int8.quant.json" --selection "$run/select.json" "${card_args[@]}"
 echo "artifacts in $dest" >&2

@@ -218,9 +218,11 @@ impl<const R: usize> Summary<'_, R> {
         Some(self.mean(hits as f64))
     }
 
-    /// Recall@top1%: Recall@K with K = round(1 % of the gallery), at least 1.
+    /// Recall@top1%, DenseUAV's `CMC[round(0.01 · gallery)]`: the first good tile within
+    /// the top round(1 % of the gallery) + 1 (CMC is 0-based; round half to even, as
+    /// Python's `round`). A 1,206-tile gallery counts the top 13.
     pub fn recall_at_top1_percent(&self) -> Option<f64> {
-        let k = libm::round(self.ev.gallery_len as f64 * 0.01).max(1.0) as usize;
+        let k = libm::rint(self.ev.gallery_len as f64 * 0.01) as usize + 1;
         self.recall_at(k)
     }
 
@@ -330,5 +332,24 @@ mod tests {
         assert_eq!(s.sdm_at(2), None);
         assert_eq!(s.ma_at(5.0), Some(0.5));
         assert!((s.mean_top1_error_m() - 111.195 / 2.0).abs() < 0.01);
+    }
+
+    /// DenseUAV's `CMC[round(0.01 · 1206)]` = CMC[12]: a first good tile at 0-based rank
+    /// 12 (the 13th) counts, at rank 13 it does not; 1,250 tiles round half to even (12).
+    #[test]
+    fn recall_at_top1_percent_is_denseuav_cmc_index() {
+        for (gallery, last_counted) in [(1206u32, 12u32), (1250, 12), (1350, 14), (40, 0)] {
+            let ranking: std::vec::Vec<u32> = (0..gallery).collect();
+            let p = gp(30.0, 120.0);
+            let mut ev: Evaluator<16> = Evaluator::new(gallery as usize);
+            for good in [last_counted, last_counted + 1] {
+                ev.add_query(&ranking, |g| g == good, |_| false, p, |_| p);
+            }
+            assert_eq!(
+                ev.summary().recall_at_top1_percent(),
+                Some(0.5),
+                "gallery {gallery}"
+            );
+        }
     }
 }

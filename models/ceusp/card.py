@@ -54,7 +54,8 @@ def input_contract(size: int) -> dict:
     }
 
 
-def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | None, commands: list[str]) -> dict:
+def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | None, commands: list[str],
+               selection: dict | None = None) -> dict:
     proto = onnx.load(str(model_path))
     size = proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value
     config = json.loads((run / "config.json").read_text())
@@ -69,8 +70,10 @@ def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | 
         "format": {"onnx_opset": max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")),
                    "precision": precision, "exporter": "torch.onnx legacy (TorchScript), dynamo=False"},
         "architecture": {
-            "method": "CEUSP (ConvNeXt + Rubik's Cube Attention with CACI, DSS, CE + hard triplet + symmetric KL)",
+            "method": "CEUSP (backbone + Rubik's Cube Attention with CACI, DSS, CE + hard triplet + symmetric KL)",
             "backbone": config["model"]["backbone"],
+            "backbone_weights": config["model"].get("backbone_weights", {"source": "random"}),
+            "backbone_frozen": config["model"].get("freeze_backbone", False),
             "img_size": config["model"]["img_size"],
             "rca_permutations": list(PERMUTATIONS),
             "caci_spatial_conv_shared": config["model"]["share_spatial"],
@@ -94,6 +97,7 @@ def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | 
             "preset": config["preset"],
             "config": config,
             "last_epoch_log": last,
+            "epoch_selection": selection,
         },
         "quantization": quant,
         "metrics_test_split": metrics,
@@ -109,7 +113,9 @@ def markdown(card: dict) -> str:
     lines = [
         f"# {card['name']}",
         "",
-        f"CEUSP encoder, {arch['backbone']} at {arch['img_size']}x{arch['img_size']}, {card['format']['precision']}, "
+        f"CEUSP encoder, {arch['backbone']} ({'frozen, ' if arch.get('backbone_frozen') else ''}"
+        f"weights: {arch.get('backbone_weights', {}).get('source', 'random')}) at {arch['img_size']}x{arch['img_size']}, "
+        f"{card['format']['precision']}, "
         f"ONNX opset {card['format']['onnx_opset']}, {card['bytes'] / 1e6:.1f} MB, sha256 `{card['sha256']}`.",
         "",
         "## Input contract",
@@ -122,6 +128,10 @@ def markdown(card: dict) -> str:
         f"- Data: `{tr['data']}` ({tr['dataset_layout']}, {tr['train_locations']} locations, {tr['train_images']} images).",
         f"- Preset `{tr['preset']}`, seed {tr['seed']}, {tr['epochs_done']}/{tr['epochs']} epochs.",
     ]
+    if tr.get("epoch_selection"):
+        sel = tr["epoch_selection"]
+        lines.append(f"- Epoch chosen on `{sel['data']}` (not reported on): {sel['best']} "
+                     f"(untrained GAP floor R@1 {100 * sel['floor_r1']:.2f}).")
     if m:
         lines += ["", "## Test split", "| R@1 | R@5 | R@10 | AP | SDM@1 | SDM@3 | SDM@5 |", "|---|---|---|---|---|---|---|"]
         sdm = m.get("sdm", {})
@@ -166,6 +176,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--config", help="configuration name in --rust-eval, e.g. 'int8 model · f32 descriptors'")
     parser.add_argument("--quant-report", type=Path, help="ceusp.quantize report (int8 artifacts)")
     parser.add_argument("--command", action="append", default=[], help="a command that produced it (repeatable)")
+    parser.add_argument("--selection", type=Path, help="ceusp.select JSON: how the epoch was chosen")
     parser.add_argument("--out", type=Path, help="default: MODEL with .card.json")
     args = parser.parse_args(argv)
     load = lambda p: json.loads(p.read_text()) if p else None  # noqa: E731
@@ -174,7 +185,7 @@ def main(argv: list[str] | None = None) -> Path:
         if not args.config:
             parser.error("--rust-eval needs --config")
         metrics = from_rust_eval(load(args.rust_eval), args.config)
-    card = build_card(args.model, args.run, metrics, load(args.quant_report), args.command)
+    card = build_card(args.model, args.run, metrics, load(args.quant_report), args.command, load(args.selection))
     out = args.out or args.model.with_suffix(".card.json")
     out.write_text(json.dumps(card, indent=2) + "\n")
     out.with_suffix("").with_suffix(".md").write_text(markdown(card))

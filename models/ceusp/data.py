@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
+from PIL import Image, ImageOps
 from tqdm import tqdm
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
@@ -145,7 +145,7 @@ def to_rgb8(img: Image.Image) -> Image.Image:
 def load_image(path: Path, size: int) -> np.ndarray:
     """Decode + resize one image per the input contract -> (size, size, 3) uint8."""
     with Image.open(path) as img:
-        rgb = to_rgb8(img)
+        rgb = to_rgb8(ImageOps.exif_transpose(img))
     if rgb.size != (size, size):
         rgb = rgb.resize((size, size), RESIZE_FILTER)
     return np.asarray(rgb, dtype=np.uint8)
@@ -199,3 +199,122 @@ def augment(images: torch.Tensor, pad: int, generator: torch.Generator) -> torch
     flip = torch.rand(n, generator=generator) < 0.5
     images[flip] = images[flip].flip(-1)
     return images
+
+
+@dataclass
+class ViewAugment:
+    """Augmentation strength for training that has to transfer off the sim.
+
+    Drone views: rotation (the residual yaw after rectification; 180 for any heading),
+    scale, shift, colour/season, haze, blur, noise, JPEG and random erasing. Satellite
+    views: vintage colour jitter only. Every draw comes from ``generator``.
+    """
+
+    rotate_deg: float = 15.0
+    scale: float = 0.2
+    shift: float = 0.06
+    colour: float = 0.3
+    haze: float = 0.25
+    blur_p: float = 0.3
+    noise: float = 0.03
+    jpeg_p: float = 0.2
+    erase_p: float = 0.3
+    satellite_colour: float = 0.15
+
+    def drone(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        images = geometric(images, self.rotate_deg, self.scale, self.shift, generator)
+        images = photometric(images, self.colour, self.haze, generator)
+        images = blur(images, self.blur_p, generator)
+        if self.noise > 0:
+            sigma = torch.rand(len(images), 1, 1, 1, generator=generator) * self.noise
+            images = images + sigma * torch.randn(images.shape, generator=generator)
+        images = jpeg(images.clamp(0, 1), self.jpeg_p, generator)
+        return erase(images, self.erase_p, generator)
+
+    def satellite(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        return photometric(images, self.satellite_colour, 0.0, generator).clamp(0, 1)
+
+
+def _uniform(n: int, low: float, high: float, generator: torch.Generator) -> torch.Tensor:
+    return low + (high - low) * torch.rand(n, generator=generator)
+
+
+def geometric(images: torch.Tensor, rotate_deg: float, scale: float, shift: float, generator: torch.Generator) -> torch.Tensor:
+    """Per-sample rotation about the centre, isotropic scale and shift (bilinear, zero fill)."""
+    n = len(images)
+    angle = torch.deg2rad(_uniform(n, -rotate_deg, rotate_deg, generator))
+    s = _uniform(n, 1 - scale, 1 + scale, generator)
+    t = _uniform(2 * n, -2 * shift, 2 * shift, generator).view(n, 2)  # grid units span 2
+    cos, sin = torch.cos(angle) / s, torch.sin(angle) / s
+    theta = torch.stack([torch.stack([cos, -sin, t[:, 0]], 1), torch.stack([sin, cos, t[:, 1]], 1)], 1)
+    grid = F.affine_grid(theta, list(images.shape), align_corners=False)
+    return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def photometric(images: torch.Tensor, strength: float, haze: float, generator: torch.Generator) -> torch.Tensor:
+    """Brightness, contrast, saturation and per-channel gain (season, sensor), then haze."""
+    n = len(images)
+    if strength > 0:
+        shape = (n, 1, 1, 1)
+        bright = _uniform(n, 1 - strength, 1 + strength, generator).view(shape)
+        contrast = _uniform(n, 1 - strength, 1 + strength, generator).view(shape)
+        saturation = _uniform(n, 1 - strength, 1 + strength, generator).view(shape)
+        gain = _uniform(3 * n, 1 - strength / 3, 1 + strength / 3, generator).view(n, 3, 1, 1)
+        grey = images.mean(dim=1, keepdim=True)
+        images = grey + saturation * (images - grey)
+        mean = images.mean(dim=(1, 2, 3), keepdim=True)
+        images = (mean + contrast * (images - mean)) * bright * gain
+    if haze > 0:
+        amount = _uniform(n, 0, haze, generator).view(n, 1, 1, 1)
+        tint = _uniform(3 * n, 0.75, 0.95, generator).view(n, 3, 1, 1)
+        images = images * (1 - amount) + tint * amount
+    return images
+
+
+def blur(images: torch.Tensor, p: float, generator: torch.Generator) -> torch.Tensor:
+    """Gaussian blur (sigma 0.5-1.5 px, one per image) on a random share ``p`` of the batch."""
+    n, c, h, w = images.shape
+    pick = (torch.rand(n, generator=generator) < p).nonzero().flatten()
+    if len(pick) == 0:
+        return images
+    sigma = 0.5 + torch.rand(len(pick), generator=generator)
+    radius = 3
+    x = torch.arange(-radius, radius + 1, dtype=torch.float32)
+    k = torch.exp(-0.5 * (x[None, :] / sigma[:, None]) ** 2)
+    k = (k / k.sum(1, keepdim=True)).repeat_interleave(c, 0).to(images.dtype)  # (len*c, 7)
+    sub = images[pick].reshape(1, len(pick) * c, h, w)
+    sub = F.conv2d(F.pad(sub, (radius, radius, 0, 0), mode="replicate"), k.view(-1, 1, 1, 2 * radius + 1), groups=len(k))
+    sub = F.conv2d(F.pad(sub, (0, 0, radius, radius), mode="replicate"), k.view(-1, 1, 2 * radius + 1, 1), groups=len(k))
+    out = images.clone()
+    out[pick] = sub.view(len(pick), c, h, w)
+    return out
+
+
+def jpeg(images: torch.Tensor, p: float, generator: torch.Generator) -> torch.Tensor:
+    """JPEG round trip at quality 30-90 (libjpeg, as the drone's encoder) on a share ``p``."""
+    from torchvision.io import decode_jpeg, encode_jpeg
+
+    pick = torch.rand(len(images), generator=generator) < p
+    if not pick.any():
+        return images
+    out = images.clone()
+    for i in pick.nonzero().flatten().tolist():
+        quality = int(30 + 60 * float(torch.rand(1, generator=generator)))
+        data = encode_jpeg((images[i] * 255).round().to(torch.uint8), quality=quality)
+        out[i] = decode_jpeg(data).to(images.dtype) / 255
+    return out
+
+
+def erase(images: torch.Tensor, p: float, generator: torch.Generator) -> torch.Tensor:
+    """Random erasing: one rectangle of 2-20 % of the image set to its mean, on a share ``p``."""
+    n, _, h, w = images.shape
+    pick = torch.rand(n, generator=generator) < p
+    out = images.clone() if pick.any() else images
+    for i in pick.nonzero().flatten().tolist():
+        area = (0.02 + 0.18 * float(torch.rand(1, generator=generator))) * h * w
+        aspect = float(torch.exp(_uniform(1, -1.0, 1.0, generator)))
+        eh, ew = min(h, max(1, round((area * aspect) ** 0.5))), min(w, max(1, round((area / aspect) ** 0.5)))
+        y = int(torch.randint(0, h - eh + 1, (1,), generator=generator))
+        x = int(torch.randint(0, w - ew + 1, (1,), generator=generator))
+        out[i, :, y : y + eh, x : x + ew] = images[i].mean()
+    return out

@@ -124,9 +124,31 @@ def load_checkpoint_model(path: str | Path) -> CEUSP:
     from .model import build_model
 
     state = torch.load(path, map_location="cpu", weights_only=False)
-    model = build_model(state["model_config"])
-    model.load_state_dict(state["model"])
+    config = state["model_config"]
+    head_only = state.get("head_only", False)
+    if head_only:  # a *.head.pt: the frozen backbone's weights come from their recorded origin
+        config = {**config, "pretrained": config["backbone_weights"]["spec"]}
+    model = build_model(config)
+    if head_only and model.weights_origin.sha256 != config["backbone_weights"]["sha256"]:
+        raise ValueError(f"{path}: the backbone weights at {config['pretrained']} are not the ones it was trained on "
+                         f"(sha256 {model.weights_origin.sha256} vs {config['backbone_weights']['sha256']})")
+    missing, unexpected = model.load_state_dict(state["model"], strict=not head_only)
+    if head_only:
+        stray = [k for k in missing if not k.startswith("backbone.") and ".classifier." not in k]
+        if stray or unexpected:
+            raise ValueError(f"{path} does not fit the model: missing {stray[:5]}, unexpected {unexpected[:5]}")
     return model.eval()
+
+
+def save_head_checkpoint(model: CEUSP, path: str | Path) -> Path:
+    """The weights a frozen pretrained backbone does not already hold (RCA, the heads'
+    bottlenecks; no classifiers): what ``ceusp.adapt`` needs to start from a bundled model."""
+    if not model.freeze_backbone or model.weights_origin.source == "random":
+        raise ValueError("a head checkpoint needs a frozen, pretrained backbone")
+    state = {k: v for k, v in model.state_dict().items() if not k.startswith("backbone.") and ".classifier." not in k}
+    path = Path(path)
+    torch.save({"model": state, "model_config": model.config(), "head_only": True}, path)
+    return path
 
 
 def main(argv: list[str] | None = None) -> dict:

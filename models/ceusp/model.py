@@ -52,6 +52,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from . import IMAGENET_MEAN, IMAGENET_STD
+from .backbones import WeightsOrigin, create_backbone, freeze
 
 # Axis orders of the (C, H, W) map, as dims of a batched (B, C, H, W) tensor.
 PERMUTATIONS: dict[str, tuple[int, int, int, int]] = {
@@ -62,7 +63,6 @@ PERMUTATIONS: dict[str, tuple[int, int, int, int]] = {
 }
 NUM_HEADS = 5
 BOTTLENECK = 512
-EDGE_BACKBONES = ("convnext_atto", "convnext_femto", "convnext_pico")
 
 
 def inverse_permutation(perm: tuple[int, ...]) -> tuple[int, ...]:
@@ -185,37 +185,66 @@ class CEUSP(nn.Module):
         num_classes: int,
         backbone: str = "convnext_tiny",
         img_size: int = 256,
-        checkpoint: str | Path | None = None,
+        pretrained: str | Path | None = None,
         share_spatial: bool = True,
         dropout: float = 0.5,
+        freeze_backbone: bool = False,
     ) -> None:
         super().__init__()
         if img_size % 32:
-            raise ValueError(f"img_size must be a multiple of 32 (ConvNeXt stride), got {img_size}")
+            raise ValueError(f"img_size must be a multiple of 32 (the backbone's stride), got {img_size}")
         self.backbone_name = backbone
         self.img_size = img_size
         self.num_classes = num_classes
-        self.backbone = timm.create_model(backbone, pretrained=False, num_classes=0, global_pool="")
-        if checkpoint is not None:
-            load_backbone_checkpoint(self.backbone, checkpoint)
+        self.backbone, self.weights_origin = create_backbone(backbone, pretrained)
+        # A frozen backbone keeps its pretrained look: no gradients and BatchNorm statistics
+        # fixed (train() keeps it in eval mode). Sim training then shapes only RCA and the heads.
+        self.freeze_backbone = freeze_backbone
+        if freeze_backbone:
+            freeze(self.backbone)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        was_training = self.backbone.training
+        self.backbone.eval()
         with torch.no_grad():
             channels, height, width = self.backbone(torch.zeros(1, 3, img_size, img_size)).shape[1:]
+        self.backbone.train(was_training and not freeze_backbone)
         self.feature_shape = (channels, height, width)
         self.rca = RubiksCubeAttention(channels, height, width, share_spatial=share_spatial)
         self.heads = nn.ModuleList(ClassBlock(channels, num_classes, dropout=dropout) for _ in range(NUM_HEADS))
+
+    def train(self, mode: bool = True) -> "CEUSP":
+        super().train(mode)
+        if self.freeze_backbone:
+            self.backbone.eval()
+        return self
 
     @property
     def descriptor_dim(self) -> int:
         return NUM_HEADS * BOTTLENECK
 
-    def _pooled(self, images: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Normalise, run backbone + RCA; return GAP(f') and the five head inputs."""
-        f = self.backbone((images - self.mean) / self.std)
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        """Normalise and run the backbone: the last feature map (B, C, H, W)."""
+        normalised = (images - self.mean) / self.std
+        if self.freeze_backbone and torch.is_grad_enabled():
+            with torch.no_grad():
+                return self.backbone(normalised)
+        return self.backbone(normalised)
+
+    def _pooled_features(self, f: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """RCA on a feature map; return GAP(f') and the five head inputs."""
         fused, branches = self.rca(f)
         fused_pooled = fused.mean(dim=(2, 3))
         return fused_pooled, [fused_pooled] + [b.mean(dim=(2, 3)) for b in branches]
+
+    def _pooled(self, images: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        return self._pooled_features(self.features(images))
+
+    def embed(self, f: torch.Tensor) -> torch.Tensor:
+        """Descriptor of a backbone feature map (what :meth:`forward` does after the backbone)."""
+        _, head_inputs = self._pooled_features(f)
+        parts = [F.normalize(head.bn(head.fc(x)), dim=1) for head, x in zip(self.heads, head_inputs)]
+        return torch.cat(parts, dim=1)
 
     def forward_train(self, images: torch.Tensor) -> TrainOutput:
         """Training pass on RGB images in [0, 1], NCHW."""
@@ -225,18 +254,16 @@ class CEUSP(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Descriptor: the five bottlenecks, each L2-normalised, concatenated (B, 2560)."""
-        _, head_inputs = self._pooled(images)
-        parts = [F.normalize(head.bn(head.fc(x)), dim=1) for head, x in zip(self.heads, head_inputs)]
-        return torch.cat(parts, dim=1)
+        return self.embed(self.features(images))
 
     def parameter_groups(self, lr_backbone: float, lr_rest: float) -> list[dict]:
         """SGD parameter groups: the paper uses a smaller lr for the backbone."""
         backbone_ids = {id(p) for p in self.backbone.parameters()}
         rest = [p for p in self.parameters() if id(p) not in backbone_ids]
-        return [
-            {"params": list(self.backbone.parameters()), "lr": lr_backbone, "name": "backbone"},
-            {"params": rest, "lr": lr_rest, "name": "rest"},
-        ]
+        groups = [{"params": rest, "lr": lr_rest, "name": "rest"}]
+        if not self.freeze_backbone:
+            groups.insert(0, {"params": list(self.backbone.parameters()), "lr": lr_backbone, "name": "backbone"})
+        return groups
 
     def config(self) -> dict:
         """Constructor arguments needed to rebuild this model from a state dict."""
@@ -245,41 +272,38 @@ class CEUSP(nn.Module):
             "backbone": self.backbone_name,
             "img_size": self.img_size,
             "share_spatial": self.rca.branches[0].spatial is self.rca.branches[1].spatial,
+            "freeze_backbone": self.freeze_backbone,
+            "backbone_weights": self.weights_origin.as_dict(),
         }
-
-
-def load_backbone_checkpoint(backbone: nn.Module, path: str | Path) -> None:
-    """Load local timm ConvNeXt weights (.pth/.pt/.bin or .safetensors) into ``backbone``.
-
-    The classifier keys of an ImageNet checkpoint (``head.fc.*``) are dropped;
-    anything else that does not match is an error, so a wrong architecture is
-    not silently trained from scratch.
-    """
-    path = Path(path)
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        state = load_file(str(path))
-    else:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        for key in ("state_dict", "model", "state_dict_ema"):
-            if isinstance(state, dict) and key in state and isinstance(state[key], dict):
-                state = state[key]
-                break
-    state = {k.removeprefix("module."): v for k, v in state.items() if not k.startswith("head.fc.")}
-    try:
-        missing, unexpected = backbone.load_state_dict(state, strict=False)
-    except RuntimeError as error:  # shape mismatch: another ConvNeXt size
-        raise ValueError(f"checkpoint {path} does not fit the backbone: {error}") from error
-    if unexpected or missing:
-        raise ValueError(f"checkpoint {path} does not fit the backbone: missing={missing[:5]} unexpected={unexpected[:5]}")
 
 
 def build_model(config: dict) -> CEUSP:
     """Rebuild a model from :meth:`CEUSP.config` (weights loaded separately)."""
-    return CEUSP(
+    model = CEUSP(
         num_classes=config["num_classes"],
         backbone=config["backbone"],
         img_size=config["img_size"],
         share_spatial=config.get("share_spatial", True),
+        freeze_backbone=config.get("freeze_backbone", False),
+        pretrained=config.get("pretrained"),
     )
+    if "backbone_weights" in config and config.get("pretrained") is None:
+        model.weights_origin = WeightsOrigin(**config["backbone_weights"])
+    return model
+
+
+class GapBaseline(nn.Module):
+    """The untrained baseline: the backbone's ImageNet features, global-average-pooled and
+    L2-normalised (B, C). The floor that a trained encoder must not fall below off the sim."""
+
+    def __init__(self, backbone: str = "efficientnet_lite0", img_size: int = 224, pretrained: str | Path = "imagenet"):
+        super().__init__()
+        self.backbone_name, self.img_size = backbone, img_size
+        self.backbone, self.weights_origin = create_backbone(backbone, pretrained, trim=False)
+        freeze(self.backbone)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        f = self.backbone((images - self.mean) / self.std)
+        return F.normalize(f.mean(dim=(2, 3)), dim=1)

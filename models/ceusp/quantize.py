@@ -5,9 +5,10 @@
 The recipe measured for tract-onnx (models issue): opset-16 legacy export ->
 ``quant_pre_process`` -> ``quantize_static`` in **QOperator** format
 (QLinearConv / QLinearMatMul, standard ONNX ops), QInt8 activations and
-weights, symmetric activations and weights, ``per_channel=False`` (tract
-fuses only a uniform requantization scale), and only the pointwise 1x1 convs
-and MatMuls quantized. Depthwise 7x7 convs, the stem, the RCA spatial conv
+weights, and only the pointwise 1x1 convs and MatMuls quantized. Per backbone
+family (``RECIPES``): ConvNeXt uses symmetric activations and ``per_channel=False``
+(tract fuses a uniform requantization scale fastest); EfficientNet-Lite needs
+per-channel weights, asymmetric activations and its first six pointwise convs in float. Depthwise 7x7 convs, the stem, the RCA spatial conv
 and the heads' Gemms stay float: QDQ around LayerNorm breaks tract's
 declutter, and a quantized Gemm becomes com.microsoft.QGemm, which tract lacks.
 
@@ -33,6 +34,24 @@ from .data import ImageCache, load_dataset, to_float_nchw
 from .evaluate import encode_array, onnx_encoder
 
 STANDARD_DOMAINS = {"", "ai.onnx"}
+
+# Recipes as data, per backbone family (picked from the graph's node names unless given).
+# convnext: the recipe measured for the ConvNeXt models. efficientnet_lite: MobileNet-style
+# pointwise convs after folded BatchNorm have very different ranges per output channel,
+# and ReLU6 activations are never negative, so per-channel weights and asymmetric
+# activations; the first six pointwise convs (few channels at 112²/56²) stay float.
+# Measured on the bundled model, centred cosine to f32 over 96 held-out-style images:
+# the convnext recipe 0.950 (min 0.901), per-channel 0.975, per-channel + asymmetric
+# 0.981, and with the first six float 0.994 (min 0.989).
+RECIPES: dict[str, dict] = {
+    "convnext": {"per_channel": False, "activation_symmetric": True, "float_first": 0},
+    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 6},
+}
+
+
+def recipe_for(model: onnx.ModelProto) -> str:
+    """The recipe family of a graph, from its node names (timm's module paths)."""
+    return "efficientnet_lite" if any("/conv_pwl/" in n.name for n in model.graph.node) else "convnext"
 
 
 def pointwise_nodes(model: onnx.ModelProto) -> list[str]:
@@ -69,7 +88,7 @@ class ImageReader:
         self.position = 0
 
 
-def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray) -> Path:
+def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray, recipe: str | None = None) -> Path:
     """Quantize ``f32_path`` with uint8 (N, S, S, 3) calibration images; return ``out``."""
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -80,7 +99,8 @@ def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray) -> 
         prepared = Path(tmp) / "prepared.onnx"
         quant_pre_process(str(f32_path), str(prepared), skip_symbolic_shape=False)
         model = onnx.load(str(prepared))
-        nodes = pointwise_nodes(model)
+        settings = RECIPES[recipe or recipe_for(model)]
+        nodes = pointwise_nodes(model)[settings["float_first"]:]
         quantize_static(
             str(prepared),
             str(out),
@@ -88,10 +108,10 @@ def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray) -> 
             quant_format=QuantFormat.QOperator,
             activation_type=QuantType.QInt8,
             weight_type=QuantType.QInt8,
-            per_channel=False,
+            per_channel=settings["per_channel"],
             op_types_to_quantize=["Conv", "MatMul"],
             nodes_to_quantize=nodes,
-            extra_options={"ActivationSymmetric": True, "WeightSymmetric": True},
+            extra_options={"ActivationSymmetric": settings["activation_symmetric"], "WeightSymmetric": True},
         )
     foreign = sorted({n.domain + "." + n.op_type for n in onnx.load(str(out)).graph.node if n.domain not in STANDARD_DOMAINS})
     if foreign:
@@ -146,14 +166,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--compare", type=int, default=256, help="test images for the f32/int8 comparison")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--report", type=Path, help="write the comparison JSON here")
+    parser.add_argument("--recipe", choices=sorted(RECIPES), help="default: from the graph (recipe_for)")
     args = parser.parse_args(argv)
-    size = int(onnx.load(str(args.onnx)).graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
-    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed))
+    proto = onnx.load(str(args.onnx))
+    size = int(proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
+    recipe = args.recipe or recipe_for(proto)
+    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe)
     dataset = load_dataset(args.data)
     rng = np.random.default_rng(args.seed + 1)
     pool = [p for p, _ in dataset.query] + [p for p, _ in dataset.gallery]  # held out from calibration
     held_out = [pool[i] for i in rng.permutation(len(pool))[: args.compare]]
     report = {
+        "recipe": {"name": recipe, **RECIPES[recipe]},
         "quantized_ops": quantized_node_count(args.out),
         "calibration_images": args.calibration,
         "centred_cosine": compare(args.onnx, args.out, ImageCache(held_out, size, progress=False).array),

@@ -28,8 +28,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import CrossViewDataset, ImageCache, augment, load_dataset, to_float_nchw
-from .evaluate import encode_array, evaluate_dataset, torch_encoder
+from .data import CrossViewDataset, ImageCache, ViewAugment, augment, load_dataset, to_float_nchw
+from .evaluate import encode_array, evaluate_dataset, save_head_checkpoint, torch_encoder
 from .losses import ceusp_loss
 from .model import CEUSP
 from .sampling import DSSConfig, DynamicSampler, quotas
@@ -70,6 +70,23 @@ PRESETS: dict[str, dict] = {
         "warmup_epochs": 1,
         "eval_every": 10,
     },
+    # The edge model that has to work on real imagery: ImageNet EfficientNet-Lite0 (bundled
+    # weights), frozen with its BatchNorm statistics, so the sim shapes only RCA and the
+    # heads; strong drone-view augmentation. The paper's head learning rate.
+    "edge": {
+        "backbone": "efficientnet_lite0",
+        "pretrained": "imagenet",
+        "freeze_backbone": True,
+        "img_size": 224,
+        "epochs": 12,
+        "lr_backbone": 0.0,
+        "lr_rest": 0.01,
+        "bf16": True,
+        "channels_last": True,
+        "warmup_epochs": 1,
+        "eval_every": 0,
+        "augment": "strong",
+    },
 }
 
 
@@ -90,7 +107,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, type=Path, help="dataset root (DenseUAV or University-1652 layout)")
     p.add_argument("--out", required=True, type=Path, help="run directory")
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
-    p.add_argument("--backbone", help="timm ConvNeXt name (convnext_tiny, convnext_atto/femto/pico, ...)")
+    p.add_argument("--backbone", help="timm name (efficientnet_lite0, convnext_tiny, convnext_atto, resnet50, ...)")
+    p.add_argument("--pretrained", "--checkpoint", dest="pretrained",
+                   help="backbone weights: 'imagenet' (bundled, efficientnet_lite0) or a timm checkpoint path")
+    p.add_argument("--freeze-backbone", action=argparse.BooleanOptionalAction,
+                   help="no backbone gradients and frozen BatchNorm statistics (keeps the pretrained look)")
+    p.add_argument("--augment", choices=("basic", "strong"),
+                   help="basic: pad-crop + flip; strong: rotation/scale/colour/haze/blur/noise/JPEG/erasing on drone views")
+    p.add_argument("--rotate-deg", type=float, default=15.0, help="strong augment: drone rotation range (180: any heading)")
     p.add_argument("--img-size", type=int)
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int, default=32, help="locations per batch (2x images)")
@@ -109,11 +133,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dss-late", type=parse_ratios, default=(0.25, 0.5, 0.25), help="GDS,FSS,RS from start on")
     p.add_argument("--dss-start", type=int, help="epoch of the DSS switch (default 20 scaled)")
     p.add_argument("--fss-every", type=int, help="FSS refresh period in epochs (default 6 scaled)")
-    p.add_argument("--checkpoint", type=Path, help="local timm ConvNeXt weights to start the backbone from")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
     p.add_argument("--eval-every", type=int, help="test-split evaluation period in epochs (0: only at the end)")
     p.add_argument("--final-eval", action=argparse.BooleanOptionalAction, default=True,
                    help="evaluate after the last epoch (--no-final-eval for benchmarks)")
+    p.add_argument("--keep-epochs", action="store_true",
+                   help="frozen pretrained backbone: keep every epoch's head checkpoint in OUT/epochs/")
     p.add_argument("--max-steps", type=int, help="stop each epoch after this many steps (smoke tests, benchmarks)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch threads (the build machine has 2 cores)")
@@ -134,6 +159,9 @@ def resolve(args: argparse.Namespace) -> argparse.Namespace:
         args.fss_every = scaled(PAPER_FSS_EVERY, args.epochs)
     if args.pad is None:
         args.pad = round(10 * args.img_size / 256)
+    for key, default in (("pretrained", None), ("freeze_backbone", False), ("augment", "basic")):
+        if getattr(args, key, None) is None:
+            setattr(args, key, default)
     return args
 
 
@@ -195,7 +223,12 @@ def main(argv: list[str] | None = None) -> Path:
     dataset = load_dataset(args.data)
     paths = sorted({p for loc in dataset.train for p in loc.drone + loc.satellite})
     cache = ImageCache(paths, args.img_size, args.out / "cache" / f"train_{args.img_size}.npy", not args.no_progress)
-    model = CEUSP(len(dataset.train), args.backbone, args.img_size, args.checkpoint)
+    model = CEUSP(len(dataset.train), args.backbone, args.img_size, args.pretrained,
+                  freeze_backbone=args.freeze_backbone)
+    if model.weights_origin.missing or model.weights_origin.unexpected:
+        log(f"backbone weights {model.weights_origin.source}: missing {model.weights_origin.missing}, "
+            f"unexpected {model.weights_origin.unexpected}")
+    views = ViewAugment(rotate_deg=args.rotate_deg)
     memory_format = torch.channels_last if args.channels_last else torch.contiguous_format
     model = model.to(memory_format=memory_format)
     optimizer = torch.optim.SGD(
@@ -243,7 +276,12 @@ def main(argv: list[str] | None = None) -> Path:
         train_time, images_seen = 0.0, 0
         bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", unit="step", disable=args.no_progress)
         for batch in bar:
-            images = augment(batch_images(dataset, cache, batch.classes, rng), args.pad, generator)
+            images = batch_images(dataset, cache, batch.classes, rng)
+            if args.augment == "strong":
+                half = len(images) // 2
+                images = torch.cat([views.drone(images[:half], generator), views.satellite(images[half:], generator)])
+            else:
+                images = augment(images, args.pad, generator)
             images = images.contiguous(memory_format=memory_format)
             labels = torch.tensor(batch.classes)
             t = time.perf_counter()
@@ -273,10 +311,17 @@ def main(argv: list[str] | None = None) -> Path:
             last.with_suffix(".tmp"),
         )
         os.replace(last.with_suffix(".tmp"), last)
+        if args.keep_epochs and model.freeze_backbone and model.weights_origin.source != "random":
+            # Small per-epoch snapshots, so the stopping epoch can be picked on a proxy split.
+            (args.out / "epochs").mkdir(exist_ok=True)
+            save_head_checkpoint(model, args.out / "epochs" / f"epoch_{epoch + 1:03d}.head.pt")
         with open(args.out / "metrics.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
         log(json.dumps(record))
-    torch.save({"model": model.state_dict(), "model_config": model.config()}, args.out / "model.pt")
+    torch.save({"model": model.state_dict(), "model_config": model.config(), "train_config": config},
+               args.out / "model.pt")
+    if model.freeze_backbone and model.weights_origin.source != "random":
+        save_head_checkpoint(model, args.out / "model.head.pt")
     return args.out / "model.pt"
 
 

@@ -56,3 +56,12 @@ def test_fixture_shared_with_rust() -> None:
     assert agg["ap"] == pytest.approx(want["ap"], abs=1e-9)
     for k, v in want["sdm"].items():
         assert agg["sdm"][k] == pytest.approx(v, abs=1e-9), k
+
+
+@pytest.mark.parametrize("gallery,last_counted", [(1206, 12), (1250, 12), (1350, 14), (40, 0)])
+def test_recall_top1pct_is_denseuav_cmc_index(gallery: int, last_counted: int) -> None:
+    """CMC[round(0.01 * gallery)] (0-based): the same cases as the Rust core's test."""
+    from ceusp.metrics import QueryResult
+
+    results = [QueryResult(1.0, rank, {}, None) for rank in (last_counted, last_counted + 1)]
+    assert aggregate(results, gallery)["recall_top1pct"] == 0.5

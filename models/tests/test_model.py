@@ -88,8 +88,8 @@ def test_backbone_checkpoint_loading(tmp_path, model: CEUSP) -> None:
     state = dict(model.backbone.state_dict())
     state["head.fc.weight"] = torch.zeros(1000, 320)  # an ImageNet classifier, dropped on load
     torch.save({"state_dict": state}, tmp_path / "atto.pth")
-    loaded = CEUSP(num_classes=3, backbone="convnext_atto", img_size=64, checkpoint=tmp_path / "atto.pth")
+    loaded = CEUSP(num_classes=3, backbone="convnext_atto", img_size=64, pretrained=tmp_path / "atto.pth")
     for k, v in model.backbone.state_dict().items():
         assert torch.equal(loaded.backbone.state_dict()[k], v)
     with pytest.raises(ValueError, match="does not fit"):
-        CEUSP(num_classes=3, backbone="convnext_femto", img_size=64, checkpoint=tmp_path / "atto.pth")
+        CEUSP(num_classes=3, backbone="convnext_femto", img_size=64, pretrained=tmp_path / "atto.pth")

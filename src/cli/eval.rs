@@ -3,6 +3,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use ceusp_edge::dataset::PoseTable;
+use ceusp_edge::encoder::preprocess::RectifyOptions;
 use ceusp_edge::encoder::Encoder;
 use ceusp_edge::eval::{self, PadKind, Scores, Shift, Split, TableCodec, SHIFT_PX};
 use clap::Args;
@@ -35,6 +37,14 @@ pub struct EvalArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
+    /// Rectify the queries from their gimbal poses first (`pose.csv`: file, pitch, roll,
+    /// yaw, agl_m, camera; see `ceusp_edge::dataset::pose`).
+    #[arg(long)]
+    pub pose: Option<PathBuf>,
+    /// Ground side of the rectified view, metres (default: the camera's nadir footprint
+    /// at the frame's height).
+    #[arg(long)]
+    pub footprint_m: Option<f64>,
 }
 
 /// One model file as measured.
@@ -152,9 +162,28 @@ fn encode(
     shift: Option<Shift>,
     what: &str,
 ) -> Result<Encoded, Box<dyn std::error::Error>> {
+    encode_posed(enc, items, shift, None, what)
+}
+
+/// Poses to rectify queries with, and how.
+type Rectify<'a> = Option<(&'a PoseTable, RectifyOptions)>;
+
+fn encode_posed(
+    enc: &Encoder,
+    items: &[eval::Item],
+    shift: Option<Shift>,
+    rectify: Rectify<'_>,
+    what: &str,
+) -> Result<Encoded, Box<dyn std::error::Error>> {
     let pb = bar(items.len(), what);
     let t = Instant::now();
-    let d = eval::encode_items(enc, items, shift, &|n| pb.set_position(n as u64))?;
+    let progress = |n: usize| pb.set_position(n as u64);
+    let d = match rectify {
+        Some((poses, options)) => {
+            eval::encode_items_rectified(enc, items, poses, options, &progress)?
+        }
+        None => eval::encode_items(enc, items, shift, &progress)?,
+    };
     pb.finish_and_clear();
     Ok((d, items.len() as f64 / t.elapsed().as_secs_f64()))
 }
@@ -174,6 +203,20 @@ pub fn evaluate(
     let t0 = Instant::now();
     let mut split = Split::denseuav(&args.dataset)?;
     split.every_nth_query(args.every);
+    let poses = match &args.pose {
+        Some(p) => Some(PoseTable::read(p)?),
+        None => None,
+    };
+    if let Some(f) = args.footprint_m {
+        if !(f.is_finite() && f > 0.0) {
+            return Err(format!("--footprint-m must be a finite number > 0, got {f}").into());
+        }
+    }
+    let options = RectifyOptions {
+        footprint_m: args.footprint_m,
+        out_px: None,
+    };
+    let rectify = poses.as_ref().map(|p| (p, options));
     let f32_path = bundled_or(&args.model, BUNDLED_F32);
     let int8_path = bundled_or(&args.model_int8, BUNDLED_INT8);
     let mut models = Vec::new();
@@ -186,7 +229,13 @@ pub fn evaluate(
             split.queries.len(),
             split.gallery.len()
         );
-        let (q, ips_q) = encode(&enc, &split.queries, None, &format!("{precision} q"))?;
+        let (q, ips_q) = encode_posed(
+            &enc,
+            &split.queries,
+            None,
+            rectify,
+            &format!("{precision} q"),
+        )?;
         let (g, ips_g) = encode(&enc, &split.gallery, None, &format!("{precision} g"))?;
         eprintln!("  encoded ({:.0} s)", t0.elapsed().as_secs_f64());
         let median_ms = median_latency_ms(&enc, &split.queries[0].path, 30)?;

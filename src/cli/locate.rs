@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use ceusp_edge::dataset::PoseTable;
+use ceusp_edge::encoder::preprocess::RectifyOptions;
 use ceusp_edge::eval;
 use ceusp_edge::localize::Localizer;
 use ceusp_edge::search::{top_k, TopK};
@@ -31,6 +33,15 @@ pub struct LocateArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
+    /// Gimbal poses of the frames (`pose.csv`: file, pitch, roll, yaw, agl_m, camera,
+    /// files relative to the CSV's folder): each frame is rectified to a north-up nadir
+    /// view first, and the fix gives both the matched ground point and the drone.
+    #[arg(long)]
+    pub pose: Option<PathBuf>,
+    /// Ground side of the rectified view, metres (default: the camera's nadir footprint
+    /// at the frame's height).
+    #[arg(long)]
+    pub footprint_m: Option<f64>,
 }
 
 /// Runs `ceusp locate`.
@@ -47,27 +58,61 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
             &hex(&sha)[..16]
         );
     }
+    let poses = match &args.pose {
+        Some(p) => Some(PoseTable::read(p).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    if let Some(f) = args.footprint_m {
+        if !(f.is_finite() && f > 0.0) {
+            return Err(format!("--footprint-m must be a finite number > 0, got {f}").into());
+        }
+    }
+    let options = RectifyOptions {
+        footprint_m: args.footprint_m,
+        out_px: None,
+    };
     let encoder = open_encoder(&args.model, args.size)?;
     let localizer = Localizer::default();
     let mut failures = 0;
     for path in &args.images {
-        let result = encoder
-            .encode_path(path)
-            .map_err(|e| e.to_string())
-            .and_then(|d| eval::query_code(&table, &d).map_err(|e| e.to_string()))
-            .and_then(|(codes, scale)| {
-                let q =
-                    ceusp_edge::descriptor::Query::new(&codes, scale).map_err(|e| e.to_string())?;
-                let top: TopK<K> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
-                localizer.fix(&top).map_err(|e| e.to_string())
-            });
+        let encoded: Result<_, String> = match &poses {
+            None => encoder
+                .encode_path(path)
+                .map(|d| (d, None))
+                .map_err(|e| e.to_string()),
+            Some(table) => {
+                let row = table
+                    .get(path)
+                    .or_else(|| std::fs::canonicalize(path).ok().and_then(|c| table.get(&c)));
+                match row {
+                    Some(pose) => encoder
+                        .encode_posed(path, pose, options)
+                        .map(|(d, view)| (d, Some(view)))
+                        .map_err(|e| e.to_string()),
+                    None => Err("no row for this frame in the pose file".to_string()),
+                }
+            }
+        };
+        let result = encoded.and_then(|(d, view)| {
+            let (codes, scale) = eval::query_code(&table, &d).map_err(|e| e.to_string())?;
+            let q = ceusp_edge::descriptor::Query::new(&codes, scale).map_err(|e| e.to_string())?;
+            let top: TopK<K> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
+            let fix = localizer.fix(&top).map_err(|e| e.to_string())?;
+            // The match is the ground seen at the image centre; the drone is offset
+            // from it by the camera's tilt.
+            let drone = view.as_ref().map(|v| v.drone_position(fix.position));
+            Ok((fix, drone))
+        });
         match result {
-            Ok(fix) if args.json => println!(
+            Ok((fix, drone)) if args.json => println!(
                 "{}",
                 serde_json::json!({
                     "image": path.display().to_string(),
                     "lat": fix.position.lat_deg(),
                     "lon": fix.position.lon_deg(),
+                    "drone_lat": drone.unwrap_or(fix.position).lat_deg(),
+                    "drone_lon": drone.unwrap_or(fix.position).lon_deg(),
+                    "rectified": drone.is_some(),
                     "best_tile": fix.best_tile,
                     "best_lat": fix.best_position.lat_deg(),
                     "best_lon": fix.best_position.lon_deg(),
@@ -76,15 +121,18 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                     "support": fix.support,
                 })
             ),
-            Ok(fix) => println!(
-                "{}: {:.7}, {:.7}  tile {} (score {:.4}, confidence {:.4}, {} tiles averaged)",
+            Ok((fix, drone)) => println!(
+                "{}: {:.7}, {:.7}  tile {} (score {:.4}, confidence {:.4}, {} tiles averaged){}",
                 path.display(),
                 fix.position.lat_deg(),
                 fix.position.lon_deg(),
                 fix.best_tile,
                 fix.score,
                 fix.confidence,
-                fix.support
+                fix.support,
+                drone
+                    .map(|d| format!("; drone at {:.7}, {:.7}", d.lat_deg(), d.lon_deg()))
+                    .unwrap_or_default()
             ),
             Err(e) => {
                 failures += 1;

@@ -8,10 +8,12 @@
 //!   and the `Dense_GPS_*.txt` ground truth;
 //! - [`university1652`]: `train/{drone,satellite,street,google}/<id>/` and
 //!   `test/{query,gallery}_{drone,satellite,street}/<id>/`;
-//! - [`gps`]: the `<path> E<lon> N<lat> <height>` line format.
+//! - [`gps`]: the `<path> E<lon> N<lat> <height>` line format;
+//! - [`pose`]: the per-frame gimbal poses of oblique frames (`pose.csv`).
 
 pub mod denseuav;
 pub mod gps;
+pub mod pose;
 pub mod university1652;
 
 use std::fmt;
@@ -21,6 +23,7 @@ use crate::ErrorKind;
 
 pub use denseuav::{DenseUav, DenseView, Height, SatVintage};
 pub use gps::{GpsEntry, GpsTable};
+pub use pose::{FramePose, PoseTable};
 pub use university1652::University1652;
 
 /// Why a dataset could not be read.
@@ -47,6 +50,15 @@ pub enum DatasetError {
         /// What is wrong.
         reason: String,
     },
+    /// A line of a pose file does not parse.
+    MalformedPose {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
     /// A location folder name is not valid UTF-8.
     BadName(PathBuf),
 }
@@ -59,6 +71,9 @@ impl fmt::Display for DatasetError {
             DatasetError::Io { path, source } => write!(f, "{}: {source}", path.display()),
             DatasetError::MalformedGps { path, line, reason } => {
                 write!(f, "{}:{line}: malformed GPS line: {reason}", path.display())
+            }
+            DatasetError::MalformedPose { path, line, reason } => {
+                write!(f, "{}:{line}: malformed pose row: {reason}", path.display())
             }
             DatasetError::BadName(p) => write!(f, "{}: name is not valid UTF-8", p.display()),
         }
@@ -78,7 +93,9 @@ impl crate::Error for DatasetError {
     fn kind(&self) -> ErrorKind {
         match self {
             DatasetError::MissingDir(_) | DatasetError::MissingFile(_) => ErrorKind::InvalidInput,
-            DatasetError::MalformedGps { .. } | DatasetError::BadName(_) => ErrorKind::Corrupt,
+            DatasetError::MalformedGps { .. }
+            | DatasetError::MalformedPose { .. }
+            | DatasetError::BadName(_) => ErrorKind::Corrupt,
             DatasetError::Io { .. } => ErrorKind::Other,
         }
     }

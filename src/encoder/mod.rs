@@ -60,8 +60,9 @@ impl InputContract {
 }
 
 impl InputContract {
-    /// The contract a model file declares: its input's square side (`N×3×S×S`), a
-    /// 2560-d CEUSP output and a batch plan of 8. Fails with
+    /// The contract a model file declares: its input's square side (`N×3×S×S`), its
+    /// output's length D when declared (`N×D`; else CEUSP's 2560: baselines such as an
+    /// ImageNet GAP embedding have other lengths) and a batch plan of 8. Fails with
     /// [`EncoderError::InputShape`] when the side is not declared as a number.
     pub fn from_onnx(path: &Path) -> Result<Self, EncoderError> {
         if !path.is_file() {
@@ -81,10 +82,29 @@ impl InputContract {
                 GenericFactoid::Any => None,
             })
             .collect();
+        // The output length: declared in the graph, or found by typing it at batch 1.
+        let side = match dims.as_slice() {
+            [_, Some(3), Some(h), _] => *h as usize,
+            _ => 0,
+        };
+        let output_dim = model
+            .clone()
+            .with_input_fact(0, f32::fact([1, 3, side, side]).into())
+            .and_then(|m| m.into_typed())
+            .ok()
+            .and_then(|m| {
+                let fact = m.output_fact(0).ok()?;
+                match fact.shape.as_concrete()? {
+                    [1, d] => Some(*d as i64),
+                    _ => None,
+                }
+            })
+            .filter(|d| (1..=1 << 16).contains(d));
         match dims.as_slice() {
-            [_, Some(3), Some(h), Some(w)] if h == w && *h > 0 && *h <= 4096 => {
-                Ok(InputContract::new(*h as u32))
-            }
+            [_, Some(3), Some(h), Some(w)] if h == w && *h > 0 && *h <= 4096 => Ok(InputContract {
+                descriptor_dim: output_dim.map_or(crate::descriptor::CEUSP_DIM, |d| d as usize),
+                ..InputContract::new(*h as u32)
+            }),
             _ => Err(EncoderError::InputShape {
                 expected: "N×3×S×S f32 with a declared S".into(),
                 found: format!("{fact:?}"),
@@ -138,6 +158,13 @@ pub enum EncoderError {
     },
     /// Running the model failed.
     Run(String),
+    /// The frame could not be rectified from its pose.
+    Rectify {
+        /// The frame, when known.
+        path: Option<PathBuf>,
+        /// Why.
+        error: crate::rectify::RectifyError,
+    },
 }
 
 impl EncoderError {
@@ -162,11 +189,15 @@ impl EncoderError {
         }
     }
 
-    fn with_path(self, p: &Path) -> Self {
+    pub(crate) fn with_path(self, p: &Path) -> Self {
         match self {
             EncoderError::BadImage { message, .. } => EncoderError::BadImage {
                 path: Some(p.to_path_buf()),
                 message,
+            },
+            EncoderError::Rectify { error, .. } => EncoderError::Rectify {
+                path: Some(p.to_path_buf()),
+                error,
             },
             e => e,
         }
@@ -200,6 +231,11 @@ impl fmt::Display for EncoderError {
                 )
             }
             EncoderError::Run(m) => write!(f, "encoder run failed: {m}"),
+            EncoderError::Rectify {
+                path: Some(p),
+                error,
+            } => write!(f, "{}: cannot rectify: {error}", p.display()),
+            EncoderError::Rectify { path: None, error } => write!(f, "cannot rectify: {error}"),
         }
     }
 }
@@ -225,6 +261,7 @@ impl crate::Error for EncoderError {
             EncoderError::InputShape { .. } | EncoderError::OutputShape { .. } => {
                 ErrorKind::DimensionMismatch
             }
+            EncoderError::Rectify { error, .. } => crate::Error::kind(error),
         }
     }
 }
@@ -476,6 +513,21 @@ impl Encoder {
     /// Descriptor of an image file.
     pub fn encode_path(&self, path: &Path) -> Result<Vec<f32>, EncoderError> {
         self.encode(&preprocess::load(path)?)
+    }
+
+    /// Descriptor of a posed frame, rectified to a north-up nadir view first
+    /// ([`preprocess::rectified`]), with the rectification plan (for the drone position).
+    pub fn encode_posed(
+        &self,
+        path: &Path,
+        pose: &crate::dataset::FramePose,
+        options: preprocess::RectifyOptions,
+    ) -> Result<(Vec<f32>, crate::rectify::GroundView), EncoderError> {
+        let img = preprocess::load(path)?;
+        let (rgb, view) =
+            preprocess::rectified(&img, pose, options).map_err(|e| e.with_path(path))?;
+        let resized = preprocess::rgb_resized(&DynamicImage::ImageRgb8(rgb), self.contract.size);
+        Ok((self.encode_one(&resized)?, view))
     }
 
     /// Descriptor of pixels already resized to S×S (row-major RGB, `3·S·S` bytes).

@@ -11,6 +11,8 @@ use std::path::Path;
 use image::{DynamicImage, RgbImage};
 
 use super::EncoderError;
+use crate::dataset::FramePose;
+use crate::rectify::{CameraModel, GroundView};
 
 /// Decodes an image file (JPEG, PNG, TIFF; grey, 16-bit and alpha included).
 pub fn load(path: &Path) -> Result<DynamicImage, EncoderError> {
@@ -18,11 +20,34 @@ pub fn load(path: &Path) -> Result<DynamicImage, EncoderError> {
     decode(&bytes).map_err(|e| e.with_path(path))
 }
 
-/// Decodes an in-memory image, guessing the format from its magic bytes.
+/// Decodes an in-memory image, guessing the format from its magic bytes, and turns it
+/// upright by its EXIF orientation tag when it carries one (phones and some drone
+/// cameras store frames sideways with a tag instead of rotating the pixels).
 ///
 /// A JPEG cut short is rejected: the JPEG decoder fills missing scan data with grey and
 /// reports success, which would silently turn a broken frame into a wrong fix.
 pub fn decode(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
+    let mut img = decode_pixels(bytes)?;
+    img.apply_orientation(exif_orientation(bytes));
+    Ok(img)
+}
+
+/// The EXIF orientation of an encoded image (`NoTransforms` when it has none, or when the
+/// metadata cannot be read: the pixels decode regardless).
+pub fn exif_orientation(bytes: &[u8]) -> image::metadata::Orientation {
+    use image::ImageDecoder;
+    let none = image::metadata::Orientation::NoTransforms;
+    let Ok(reader) = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()
+    else {
+        return none;
+    };
+    match reader.into_decoder() {
+        Ok(mut decoder) => decoder.orientation().unwrap_or(none),
+        Err(_) => none,
+    }
+}
+
+fn decode_pixels(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
     if bytes.starts_with(&[0xFF, 0xD8]) && !jpeg_ends_after_last_scan(bytes) {
         return Err(EncoderError::BadImage {
             path: None,
@@ -98,6 +123,39 @@ fn jpeg_ends_after_last_scan(bytes: &[u8]) -> bool {
         (Some(sos), Some(eoi)) => eoi > sos,
         _ => false,
     }
+}
+
+/// How a posed frame is rectified: the ground footprint and the output side.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct RectifyOptions {
+    /// Side of the ground square, metres (default: what the same camera would see
+    /// looking straight down from the same height, across its width; DenseUAV's tiles
+    /// of each flight height follow the same rule).
+    pub footprint_m: Option<f64>,
+    /// Output side, pixels (default: the frame's shorter side).
+    pub out_px: Option<u32>,
+}
+
+/// The north-up nadir view of a posed frame (before the resize to the model's input),
+/// and the plan that made it (its [`GroundView::drone_position`] maps a matched ground
+/// point back to the drone).
+pub fn rectified(
+    img: &DynamicImage,
+    pose: &FramePose,
+    options: RectifyOptions,
+) -> Result<(RgbImage, GroundView), EncoderError> {
+    let rect = |error| EncoderError::Rectify { path: None, error };
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    let camera = CameraModel::parse_spec(&pose.camera, w, h).map_err(rect)?;
+    let footprint = options
+        .footprint_m
+        .unwrap_or(w as f64 * pose.pose.agl_m / camera.fx);
+    let out_px = options.out_px.unwrap_or(w.min(h));
+    let view = GroundView::new(&camera, &pose.pose, footprint, out_px).map_err(rect)?;
+    let mut out = RgbImage::new(out_px, out_px);
+    view.warp_rgb8(rgb.as_raw(), w, h, &mut out).map_err(rect)?;
+    Ok((out, view))
 }
 
 /// 8-bit RGB of any decoded image, resized to `size`×`size` unless already that size.

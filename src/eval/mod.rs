@@ -69,6 +69,8 @@ pub enum EvalError {
     Encoder(EncoderError),
     /// The table could not be built or read.
     Table(TableError),
+    /// A frame has no row in the pose file.
+    MissingPose(PathBuf),
     /// Anything else about the inputs.
     BadInput(String),
 }
@@ -85,6 +87,7 @@ impl fmt::Display for EvalError {
             }
             EvalError::Encoder(e) => write!(f, "encoder: {e}"),
             EvalError::Table(e) => write!(f, "table: {e}"),
+            EvalError::MissingPose(p) => write!(f, "{}: no row in the pose file", p.display()),
             EvalError::BadInput(m) => f.write_str(m),
         }
     }
@@ -149,6 +152,29 @@ pub fn encode_items(
         },
         progress,
     )
+}
+
+/// Descriptors of posed `items` (oblique frames), each rectified from its row of `poses`
+/// to a north-up nadir view before the resize; an item without a pose is an error.
+pub fn encode_items_rectified(
+    encoder: &Encoder,
+    items: &[Item],
+    poses: &crate::dataset::PoseTable,
+    options: crate::encoder::preprocess::RectifyOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Vec<f32>>, EvalError> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    items
+        .par_iter()
+        .map(|it| {
+            let pose = poses
+                .get(&it.path)
+                .ok_or_else(|| EvalError::MissingPose(it.path.clone()))?;
+            let (d, _) = encoder.encode_posed(&it.path, pose, options)?;
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            Ok(d)
+        })
+        .collect()
 }
 
 /// The one encoding loop of the evaluations: for each element, its file (`path`) is

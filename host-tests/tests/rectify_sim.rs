@@ -1,0 +1,115 @@
+//! Rectification on the simulator's renders: an oblique frame (45° off nadir, any
+//! heading), warped by `ceusp_edge::rectify` from its `pose.csv` row, must look like the
+//! nadir north-up frame of the same ground (normalised cross-correlation of the grey
+//! images), and much more so than the frame as shot. Buildings lean in the oblique view
+//! (flat-ground rectification cannot undo parallax), so the bound is well below 1.
+
+use std::path::{Path, PathBuf};
+
+use ceusp_edge::dataset::PoseTable;
+use ceusp_edge::encoder::preprocess::{self, RectifyOptions};
+use ceusp_edge::eval::Split;
+use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+
+/// The same locations rendered twice: nadir north-up (no tilt, no yaw) and oblique.
+fn twin(name: &str, oblique: bool) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let mut spec = DatasetSpec::preset(Preset::Default, 23);
+    spec.train = 2;
+    spec.test = 12;
+    spec.drone_px = 256;
+    spec.track_heading = false;
+    if oblique {
+        spec.oblique_deg = Some((45.0, 45.0));
+        spec.any_heading = true;
+    } else {
+        spec.max_tilt_deg = 0.0;
+        spec.max_yaw_deg = 0.0;
+    }
+    if !dir.join("Dense_GPS_ALL.txt").is_file() {
+        let _ = std::fs::remove_dir_all(&dir);
+        generate_dataset(&spec, &dir, &|_, _| {}).expect("sim renders");
+    }
+    dir
+}
+
+/// Normalised cross-correlation of the grey levels over pixels both images cover
+/// (rectified pixels outside the frame are black).
+fn ncc(a: &[u8], b: &[u8]) -> f64 {
+    let grey = |p: &[u8]| (p[0] as f64 + p[1] as f64 + p[2] as f64) / 3.0;
+    let pairs: Vec<(f64, f64)> = a
+        .chunks(3)
+        .zip(b.chunks(3))
+        .filter(|(p, q)| p.iter().any(|&v| v > 0) && q.iter().any(|&v| v > 0))
+        .map(|(p, q)| (grey(p), grey(q)))
+        .collect();
+    let n = pairs.len() as f64;
+    let (ma, mb) = pairs
+        .iter()
+        .fold((0.0, 0.0), |(x, y), (p, q)| (x + p / n, y + q / n));
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (p, q) in &pairs {
+        sab += (p - ma) * (q - mb);
+        saa += (p - ma) * (p - ma);
+        sbb += (q - mb) * (q - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+fn pixels(path: &Path) -> Vec<u8> {
+    preprocess::load(path).unwrap().to_rgb8().into_raw()
+}
+
+#[test]
+fn rectified_oblique_frames_match_the_nadir_frames_of_the_same_ground() {
+    let nadir = Split::denseuav(&twin("rectify-nadir", false)).unwrap();
+    let oblique_dir = twin("rectify-oblique", true);
+    let oblique = Split::denseuav(&oblique_dir).unwrap();
+    let poses = PoseTable::read(&oblique_dir.join("pose.csv")).unwrap();
+    assert_eq!(nadir.queries.len(), oblique.queries.len());
+    let (mut rectified, mut as_shot, mut other) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, (n, o)) in nadir.queries.iter().zip(&oblique.queries).enumerate() {
+        assert_eq!(
+            (n.location.as_str(), n.height_m),
+            (o.location.as_str(), o.height_m)
+        );
+        let pose = poses
+            .get(&o.path)
+            .expect("every oblique frame has a pose row");
+        let img = preprocess::load(&o.path).unwrap();
+        // The nadir frame's footprint (the default) at the nadir frame's size.
+        let (warped, view) = preprocess::rectified(&img, pose, RectifyOptions::default()).unwrap();
+        let (east, north) = view.centre_offset_m();
+        let offset = (east * east + north * north).sqrt();
+        assert!(
+            (offset - pose.pose.agl_m).abs() < 1e-6 * pose.pose.agl_m,
+            "45°: offset = height"
+        );
+        let reference = pixels(&n.path);
+        rectified.push(ncc(warped.as_raw(), &reference));
+        as_shot.push(ncc(&pixels(&o.path), &reference));
+        let elsewhere = &nadir.queries[(i + 7) % nadir.queries.len()];
+        other.push(ncc(warped.as_raw(), &pixels(&elsewhere.path)));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (r, s, o) = (mean(&rectified), mean(&as_shot), mean(&other));
+    println!(
+        "{} frames: NCC with the nadir frame of the same ground: rectified {r:.3} (min {:.3}), \
+         as shot {s:.3}; rectified vs another place {o:.3}",
+        rectified.len(),
+        rectified.iter().copied().fold(1.0, f64::min)
+    );
+    // Measured: rectified 0.563 (min 0.210), as shot 0.020, another place 0.072 (36 frames).
+    assert!(
+        r > 0.45,
+        "rectified frames should resemble the nadir view: {r:.3}"
+    );
+    assert!(
+        r > s + 0.25,
+        "rectification should help: {r:.3} vs {s:.3} as shot"
+    );
+    assert!(
+        r > o + 0.3,
+        "and match its own ground, not any: {r:.3} vs {o:.3}"
+    );
+}

@@ -1,0 +1,59 @@
+"""Pick a training epoch on a proxy split, not on the training world.
+
+    python -m ceusp.select --data STYLE_SHIFT_SPLIT --checkpoints runs/edge/epochs --out select.json
+
+Sim accuracy on the training world rewards learning the sim's own look, which is what
+does not transfer to real imagery. So the epoch is chosen on a split the training never
+saw in style or place (a held-out appearance style, another seed), and the untrained
+ImageNet GAP baseline of the same backbone is evaluated beside it: it is the floor a
+trained encoder must not fall below. The split used for choosing must not be the one
+reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from .data import load_dataset
+from .evaluate import evaluate_dataset, load_checkpoint_model, torch_encoder
+from .model import GapBaseline
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, type=Path, help="the proxy split (DenseUAV layout)")
+    p.add_argument("--checkpoints", required=True, type=Path, help="a folder of *.pt (e.g. OUT/epochs of --keep-epochs)")
+    p.add_argument("--out", type=Path, help="write the table as JSON")
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    dataset = load_dataset(args.data)
+    paths = sorted(args.checkpoints.glob("*.pt"))
+    if not paths:
+        raise SystemExit(f"no *.pt in {args.checkpoints}")
+    first = load_checkpoint_model(paths[0])
+    cache = args.data / ".ceusp-cache"
+    rows = []
+    baseline = GapBaseline(first.backbone_name, first.img_size)
+    m = evaluate_dataset(torch_encoder(baseline), dataset, first.img_size, cache, progress=False)
+    rows.append({"checkpoint": f"untrained ImageNet GAP ({first.backbone_name})", "r1": m["recall"]["1"],
+                 "ap": m["ap"], "sdm1": m["sdm"].get("1")})
+    for path in paths:
+        model = load_checkpoint_model(path)
+        m = evaluate_dataset(torch_encoder(model), dataset, model.img_size, cache, progress=False)
+        rows.append({"checkpoint": path.name, "r1": m["recall"]["1"], "ap": m["ap"], "sdm1": m["sdm"].get("1")})
+        print(f"{path.name}: R@1 {100 * m['recall']['1']:.2f}  AP {100 * m['ap']:.2f}", flush=True)
+    best = max(rows[1:], key=lambda r: r["r1"])
+    result = {"data": str(args.data), "rows": rows, "best": best["checkpoint"], "floor_r1": rows[0]["r1"]}
+    print(f"floor (untrained GAP) R@1 {100 * rows[0]['r1']:.2f}; best {best['checkpoint']} R@1 {100 * best['r1']:.2f}")
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
