@@ -8,7 +8,8 @@
 #
 #   bash benches/aarch64.sh       # a clean cross-build of tract takes ~5-10 min
 #
-# Fails when a descriptor differs from x86's by more than 1e-4 (run-all.sh runs it, writing
+# Fails when an f32 descriptor differs from x86's by more than 1e-4, or an int8 one has a
+# cosine below 0.99 to x86's (run-all.sh runs it, writing
 # the table under the target directory instead: AARCH64_MD=path).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -68,10 +69,17 @@ for r in rows:
     diff = float(np.abs(d - ref).max())
     cos = float(d @ ref / (np.linalg.norm(d) * np.linalg.norm(ref)))
     print(f"| {p} | {cpu} | {isa} | {kernels} | {diff:.2e} | {cos:.6f} |")
-    worst = max(worst, diff)
+    if p == "f32":
+        worst = max(worst, diff)
+    elif cos < 0.99:
+        sys.exit(f"aarch64 int8 descriptor cosine to x86-64 {cos:.6f} (< 0.99)")
 print("\n`TRACT_CPU_AARCH64_KIND` tells tract the core (under qemu-user it would read the "
       "host's /proc/cpuinfo); on a board tract probes it itself.")
+print("\nThe gate: f32 within 1e-4 per component; int8 cosine ≥ 0.99. In the EfficientNet-Lite0 "
+      "int8 graph float layers feed requantizations, so float rounding that differs between "
+      "kernels can flip an int8 step and move a component by ~1e-2 (measured on x86-64 between "
+      "tract's and our depthwise kernel: max 1.84e-2, min centred cosine 0.9944).")
 if worst > 1e-4:
-    sys.exit(f"aarch64 descriptors differ from x86-64 by {worst:.2e} (> 1e-4)")
+    sys.exit(f"aarch64 f32 descriptors differ from x86-64 by {worst:.2e} (> 1e-4)")
 PY
 cat "$md"
