@@ -25,24 +25,24 @@ cargo build --release -q --features cli --bin ceusp
 cargo build --release -q --features cli --bin ceusp --target "$T"
 out="$CARGO_TARGET_DIR/aarch64-check"
 mkdir -p "$out"
-"$py" - "$out/frame_160.png" <<'PY'
+"$py" - "$out/frame_224.png" <<'PY'
 import sys, numpy as np
 from PIL import Image
 rng = np.random.default_rng(0)
-y, x = np.mgrid[0:160, 0:160]
-img = np.stack([x * 1.6, y * 1.6, ((x + y) % 64) * 4], axis=2) + rng.normal(0, 20, (160, 160, 3))
+y, x = np.mgrid[0:224, 0:224]
+img = np.stack([x * 1.14, y * 1.14, ((x + y) % 64) * 4], axis=2) + rng.normal(0, 20, (224, 224, 3))
 Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).save(sys.argv[1])
 PY
 : > "$out/results.jsonl"
 for p in f32 int8; do
   m="models/bundled/ceusp_edge_$p.onnx"
-  "$CARGO_TARGET_DIR/release/ceusp" bench-encoder --model "$m" --image "$out/frame_160.png" --runs 1 \
+  "$CARGO_TARGET_DIR/release/ceusp" bench-encoder --model "$m" --image "$out/frame_224.png" --runs 1 \
     --dump "$out/x86_64_$p.json" | sed "s/^{/{\"cpu\":\"x86_64 host\",\"precision\":\"$p\",/" >> "$out/results.jsonl"
   for cpu in cortex-a72 cortex-a53; do
     echo "== $p on qemu-aarch64 -cpu $cpu" >&2
     # Under qemu-user /proc/cpuinfo is the host's, so tell tract which core it is on.
     TRACT_CPU_AARCH64_KIND="${cpu#cortex-}" qemu-aarch64 -cpu "$cpu" -L /usr/aarch64-linux-gnu "$CARGO_TARGET_DIR/$T/release/ceusp" bench-encoder \
-      --model "$m" --image "$out/frame_160.png" --runs 1 --dump "$out/${cpu}_$p.json" \
+      --model "$m" --image "$out/frame_224.png" --runs 1 --dump "$out/${cpu}_$p.json" \
       | sed "s/^{/{\"cpu\":\"$cpu\",\"precision\":\"$p\",/" >> "$out/results.jsonl"
   done
 done
@@ -54,7 +54,7 @@ out = sys.argv[1]
 rows = [json.loads(l) for l in open(f"{out}/results.jsonl")]
 print("# The encoder on aarch64 (qemu-aarch64, pinned CPUs)\n")
 print("Written by `bash benches/aarch64.sh`: `ceusp` cross-built for aarch64-unknown-linux-gnu, the "
-      "bundled models run on one 160² frame. *max |Δ|*: largest per-component difference of the "
+      "bundled models run on one 224² frame (the bundled models' input). *max |Δ|*: largest per-component difference of the "
       "descriptor from the x86-64 host's (descriptors are L2-normalised per 512-d part). No timings: "
       "QEMU's are meaningless.\n")
 worst = 0.0
