@@ -203,24 +203,9 @@ fn rectified_oblique_beats_as_shot_and_int8_holds_on_unseen_splits() {
 /// |Δ| 3e-7 for f32, 8e-5 for int8). Each rewrite fires where it should.
 #[test]
 fn graph_rewrites_keep_the_descriptors() {
-    let s = split();
-    let items: Vec<_> = s
-        .queries
-        .iter()
-        .chain(&s.gallery)
-        .step_by(12)
-        .cloned()
-        .collect();
-    let exact = Rewrites {
-        native_depthwise: false,
-        ..Rewrites::ALL
-    };
+    let items = sample(12);
     for precision in ["f32", "int8"] {
-        let path = previous_model(precision);
-        let contract = InputContract::from_onnx(&path).unwrap();
-        let stock = Encoder::load_with(&path, contract, Rewrites::NONE).unwrap();
-        let layout = Encoder::load_with(&path, contract, exact).unwrap();
-        let ours = Encoder::load(&path, contract).unwrap();
+        let (stock, layout, ours) = rewrite_encoders(&previous_model(precision));
         assert_eq!(stock.rewrites_applied(), Default::default());
         let (l, a) = (layout.rewrites_applied(), ours.rewrites_applied());
         println!("{precision}: exact rewrites {l:?}; all {a:?}");
@@ -270,24 +255,9 @@ fn graph_rewrites_keep_the_descriptors() {
 /// the same rewrites: whatever fires, the descriptors stay those of stock tract.
 #[test]
 fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
-    let s = split();
-    let items: Vec<_> = s
-        .queries
-        .iter()
-        .chain(&s.gallery)
-        .step_by(24)
-        .cloned()
-        .collect();
-    let exact = Rewrites {
-        native_depthwise: false,
-        ..Rewrites::ALL
-    };
+    let items = sample(24);
     for precision in ["f32", "int8"] {
-        let path = model(precision);
-        let contract = InputContract::from_onnx(&path).unwrap();
-        let stock = Encoder::load_with(&path, contract, Rewrites::NONE).unwrap();
-        let layout = Encoder::load_with(&path, contract, exact).unwrap();
-        let ours = Encoder::load(&path, contract).unwrap();
+        let (stock, layout, ours) = rewrite_encoders(&model(precision));
         println!(
             "new model, {precision}: exact rewrites {:?}; all {:?}",
             layout.rewrites_applied(),
@@ -305,6 +275,32 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
         };
         assert_same_descriptors(precision, &items, &stock, &layout, &ours, tolerance, 0.99);
     }
+}
+
+/// Every `step`-th image of the seed-1 split, queries then gallery.
+fn sample(step: usize) -> Vec<eval::Item> {
+    let s = split();
+    s.queries
+        .iter()
+        .chain(&s.gallery)
+        .step_by(step)
+        .cloned()
+        .collect()
+}
+
+/// The model under stock tract, our exact rewrites (all but the native depthwise
+/// kernel), and all our rewrites.
+fn rewrite_encoders(path: &Path) -> (Encoder, Encoder, Encoder) {
+    let contract = InputContract::from_onnx(path).unwrap();
+    let exact = Rewrites {
+        native_depthwise: false,
+        ..Rewrites::ALL
+    };
+    (
+        Encoder::load_with(path, contract, Rewrites::NONE).unwrap(),
+        Encoder::load_with(path, contract, exact).unwrap(),
+        Encoder::load(path, contract).unwrap(),
+    )
 }
 
 /// Exact rewrites: bit-identical to stock tract; all rewrites: within `tolerance` per

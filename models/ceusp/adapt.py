@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from .backbones import sha256_file
 from .data import ImageCache, ViewAugment, list_images, load_dataset, to_float_nchw
 from .evaluate import evaluate_dataset, load_checkpoint_model, torch_encoder
 from .model import CEUSP
@@ -184,7 +185,7 @@ def adapt(args: argparse.Namespace) -> Path:
     views = _augment(args)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     config.update(tiles=len(paths), places=len(group_ids), tiles_sha256=tiles_sha256(paths),
-                  checkpoint_sha256=hashlib.sha256(args.checkpoint.read_bytes()).hexdigest(),
+                  checkpoint_sha256=sha256_file(args.checkpoint),
                   stopping_rule=f"fixed step count ({args.steps}); choose it with --eval-data on a labelled split",
                   trainable_parameters=sum(p.numel() for p in trainable))
     state_path, start = args.out / "state.pt", 0

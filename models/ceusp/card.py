@@ -12,7 +12,6 @@ commands that produced it.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import platform
 from importlib.metadata import version
@@ -21,17 +20,10 @@ from pathlib import Path
 import onnx
 
 from . import IMAGENET_MEAN, IMAGENET_STD
+from .backbones import sha256_file as sha256
 from .data import RESIZE_FILTER_NAME
 from .export import INPUT_NAME, OUTPUT_NAME
 from .model import BOTTLENECK, NUM_HEADS, PERMUTATIONS
-
-
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def input_contract(size: int) -> dict:

@@ -39,3 +39,45 @@ pub fn sha256_file(path: &Path) -> Result<[u8; 32], std::io::Error> {
 pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
+
+/// `--pose` / `--footprint-m`, shared by `ceusp eval` and `ceusp locate`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct PoseArgs {
+    /// Gimbal poses of the frames (`pose.csv`: file, pitch, roll, yaw, agl_m, camera,
+    /// files relative to the CSV's folder): each frame is rectified to a north-up nadir
+    /// view before encoding (see `ceusp_edge::dataset::pose`).
+    #[arg(long)]
+    pub pose: Option<std::path::PathBuf>,
+    /// Ground side of the rectified view, metres (default: the camera's nadir footprint
+    /// at the frame's height).
+    #[arg(long)]
+    pub footprint_m: Option<f64>,
+}
+
+impl PoseArgs {
+    /// The pose table (if any) and the rectification options, both checked.
+    pub fn load(
+        &self,
+    ) -> Result<
+        (
+            Option<ceusp_edge::dataset::PoseTable>,
+            ceusp_edge::encoder::preprocess::RectifyOptions,
+        ),
+        Box<dyn std::error::Error>,
+    > {
+        if let Some(f) = self.footprint_m {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(format!("--footprint-m must be a finite number > 0, got {f}").into());
+            }
+        }
+        let poses = match &self.pose {
+            Some(p) => Some(ceusp_edge::dataset::PoseTable::read(p)?),
+            None => None,
+        };
+        let options = ceusp_edge::encoder::preprocess::RectifyOptions {
+            footprint_m: self.footprint_m,
+            out_px: None,
+        };
+        Ok((poses, options))
+    }
+}

@@ -10,7 +10,7 @@ use ceusp_edge::eval::{self, PadKind, Scores, Shift, Split, TableCodec, SHIFT_PX
 use clap::Args;
 use serde::Serialize;
 
-use super::common::{bundled, hex, open_encoder, sha256_file, BUNDLED_F32, BUNDLED_INT8};
+use super::common::{bundled, hex, open_encoder, sha256_file, PoseArgs, BUNDLED_F32, BUNDLED_INT8};
 use super::progress::bar;
 
 /// `ceusp eval --dataset DIR [--model F32] [--model-int8 Q8] [--codec …]`.
@@ -37,14 +37,9 @@ pub struct EvalArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
-    /// Rectify the queries from their gimbal poses first (`pose.csv`: file, pitch, roll,
-    /// yaw, agl_m, camera; see `ceusp_edge::dataset::pose`).
-    #[arg(long)]
-    pub pose: Option<PathBuf>,
-    /// Ground side of the rectified view, metres (default: the camera's nadir footprint
-    /// at the frame's height).
-    #[arg(long)]
-    pub footprint_m: Option<f64>,
+    /// Rectify the queries from their gimbal poses first.
+    #[command(flatten)]
+    pub pose: PoseArgs,
 }
 
 /// One model file as measured.
@@ -203,19 +198,7 @@ pub fn evaluate(
     let t0 = Instant::now();
     let mut split = Split::denseuav(&args.dataset)?;
     split.every_nth_query(args.every);
-    let poses = match &args.pose {
-        Some(p) => Some(PoseTable::read(p)?),
-        None => None,
-    };
-    if let Some(f) = args.footprint_m {
-        if !(f.is_finite() && f > 0.0) {
-            return Err(format!("--footprint-m must be a finite number > 0, got {f}").into());
-        }
-    }
-    let options = RectifyOptions {
-        footprint_m: args.footprint_m,
-        out_px: None,
-    };
+    let (poses, options) = args.pose.load()?;
     let rectify = poses.as_ref().map(|p| (p, options));
     let f32_path = bundled_or(&args.model, BUNDLED_F32);
     let int8_path = bundled_or(&args.model_int8, BUNDLED_INT8);

@@ -2,15 +2,13 @@
 
 use std::path::PathBuf;
 
-use ceusp_edge::dataset::PoseTable;
-use ceusp_edge::encoder::preprocess::RectifyOptions;
 use ceusp_edge::eval;
 use ceusp_edge::localize::Localizer;
 use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{Gallery, TableView};
 use clap::Args;
 
-use super::common::{hex, open_encoder, sha256_file};
+use super::common::{hex, open_encoder, sha256_file, PoseArgs};
 
 /// Candidates the localizer sees per frame.
 const K: usize = 16;
@@ -33,15 +31,10 @@ pub struct LocateArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
-    /// Gimbal poses of the frames (`pose.csv`: file, pitch, roll, yaw, agl_m, camera,
-    /// files relative to the CSV's folder): each frame is rectified to a north-up nadir
-    /// view first, and the fix gives both the matched ground point and the drone.
-    #[arg(long)]
-    pub pose: Option<PathBuf>,
-    /// Ground side of the rectified view, metres (default: the camera's nadir footprint
-    /// at the frame's height).
-    #[arg(long)]
-    pub footprint_m: Option<f64>,
+    /// Gimbal poses of the frames: each is rectified first, and the fix gives both the
+    /// matched ground point and the drone.
+    #[command(flatten)]
+    pub pose: PoseArgs,
 }
 
 /// Runs `ceusp locate`.
@@ -58,19 +51,7 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
             &hex(&sha)[..16]
         );
     }
-    let poses = match &args.pose {
-        Some(p) => Some(PoseTable::read(p).map_err(|e| e.to_string())?),
-        None => None,
-    };
-    if let Some(f) = args.footprint_m {
-        if !(f.is_finite() && f > 0.0) {
-            return Err(format!("--footprint-m must be a finite number > 0, got {f}").into());
-        }
-    }
-    let options = RectifyOptions {
-        footprint_m: args.footprint_m,
-        out_px: None,
-    };
+    let (poses, options) = args.pose.load()?;
     let encoder = open_encoder(&args.model, args.size)?;
     let localizer = Localizer::default();
     let mut failures = 0;
