@@ -8,6 +8,7 @@ pub mod eval;
 pub mod fly;
 pub mod locate;
 pub mod progress;
+pub mod rectify;
 pub mod report;
 pub mod sim;
 pub mod table;
@@ -34,6 +35,8 @@ pub enum Command {
     BuildTable(table::BuildTableArgs),
     /// Localize drone frames against a table.
     Locate(locate::LocateArgs),
+    /// A copy of a posed dataset with its frames rectified (the warp `--pose` applies).
+    Rectify(rectify::RectifyArgs),
     /// Float vs int8 (model and table codes) side by side on a labelled split.
     Eval(eval::EvalArgs),
     /// Fly a flight log through the tracker: per-frame vs tracked error, abstention, plot.
@@ -54,6 +57,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Demo(a) => demo::run(a),
         Command::BuildTable(a) => table::run(a),
         Command::Locate(a) => locate::run(a),
+        Command::Rectify(a) => rectify::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Fly(a) => fly::run(a),
         Command::Report(a) => report::run(a),
