@@ -124,6 +124,11 @@ def info_nce(a: torch.Tensor, b: torch.Tensor, temperature: float) -> torch.Tens
     return (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target)) / 2
 
 
+def _heads(descriptors: torch.Tensor, heads: int) -> torch.Tensor:
+    """(N, heads·D) -> (N, heads, D), each head L2-normalised."""
+    return F.normalize(descriptors.view(len(descriptors), heads, -1), dim=-1)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", required=True, type=Path, help="model.pt / *.head.pt of a trained encoder")
@@ -136,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=32, help="tiles per step")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--temperature", type=float, default=0.1)
+    p.add_argument("--anchor", type=float, default=0.0,
+                   help="weight of a distillation term that keeps the clean tiles' descriptors where the "
+                        "starting model put them (1 - cosine, per head); 0 turns it off")
     p.add_argument("--positives", choices=("any", "same-scale"), default="any",
                    help="DenseUAV galleries: a positive is any tile of the place, or only its other vintage")
     p.add_argument("--rotate-deg", type=float, default=15.0, help="pseudo-view rotation (180: any heading)")
@@ -180,6 +188,8 @@ def adapt(args: argparse.Namespace) -> Path:
     model.eval()
     with torch.no_grad():
         clean = torch.cat([model.features(to_float_nchw(cache.array[s : s + 64])) for s in range(0, len(paths), 64)])
+        # The starting model's per-head descriptors of the clean tiles: the anchor target.
+        start_heads = _heads(model.embed(clean), len(model.heads)) if args.anchor > 0 else None
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(trainable, lr=args.lr, momentum=0.9, weight_decay=5e-4)
     views = _augment(args)
@@ -229,7 +239,11 @@ def adapt(args: argparse.Namespace) -> Path:
         model.eval()  # BatchNorm statistics and dropout stay fixed
         with torch.no_grad():
             anchor_features = model.features(images)
-        loss = info_nce(model.embed(anchor_features), model.embed(clean[positive_idx]), args.temperature)
+        positive = model.embed(clean[positive_idx])
+        loss = info_nce(model.embed(anchor_features), positive, args.temperature)
+        if start_heads is not None:
+            kept = (_heads(positive, len(model.heads)) * start_heads[positive_idx]).sum(-1)  # cosine per head
+            loss = loss + args.anchor * (1 - kept).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

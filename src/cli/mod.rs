@@ -1,5 +1,6 @@
 //! Subcommands of the `ceusp` tool.
 
+pub mod adapt;
 pub mod baseline;
 pub mod bench;
 pub mod common;
@@ -37,6 +38,8 @@ pub enum Command {
     Locate(locate::LocateArgs),
     /// A copy of a posed dataset with its frames rectified (the warp `--pose` applies).
     Rectify(rectify::RectifyArgs),
+    /// Adapt the encoder to an area from its own satellite tiles (self-supervised; PyTorch).
+    Adapt(adapt::AdaptArgs),
     /// Float vs int8 (model and table codes) side by side on a labelled split.
     Eval(eval::EvalArgs),
     /// Fly a flight log through the tracker: per-frame vs tracked error, abstention, plot.
@@ -58,6 +61,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::BuildTable(a) => table::run(a),
         Command::Locate(a) => locate::run(a),
         Command::Rectify(a) => rectify::run(a),
+        Command::Adapt(a) => adapt::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Fly(a) => fly::run(a),
         Command::Report(a) => report::run(a),

@@ -33,6 +33,18 @@ pub struct RectifyArgs {
     /// extension gets PNG bytes).
     #[arg(long, default_value_t = 95, value_parser = clap::value_parser!(u8).range(1..=100))]
     pub quality: u8,
+    /// Leave out frames whose pose cannot be rectified (horizon in or near the view, a
+    /// footprint beyond the ground) instead of stopping at the first; they are listed.
+    #[arg(long)]
+    pub skip_bad_poses: bool,
+}
+
+/// What became of one file of the dataset.
+enum Outcome {
+    Linked,
+    Rectified,
+    /// A frame left out (`--skip-bad-poses`), and why.
+    Skipped(String),
 }
 
 /// Runs `ceusp rectify`.
@@ -68,7 +80,8 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
     fs::create_dir_all(&out_abs)?;
 
     let progress = bar(files.len(), "files");
-    let rectified: Vec<usize> = files
+    let skip = args.skip_bad_poses;
+    let outcomes: Vec<Option<Outcome>> = files
         .par_iter()
         .map(|src| {
             let r = copy_one(
@@ -79,6 +92,7 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
                 &poses,
                 options,
                 args.quality,
+                skip,
             );
             progress.inc(1);
             r
@@ -86,11 +100,23 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
     progress.finish_and_clear();
-    let n: usize = rectified.iter().sum();
-    if n != poses.len() {
+    let (mut rectified, mut linked) = (0, 0);
+    let mut skipped = Vec::new();
+    for (file, o) in files.iter().zip(&outcomes) {
+        match o {
+            Some(Outcome::Rectified) => rectified += 1,
+            Some(Outcome::Linked) => linked += 1,
+            Some(Outcome::Skipped(why)) => skipped.push((file, why)),
+            None => {}
+        }
+    }
+    for (file, why) in &skipped {
+        eprintln!("left out {}: {why}", file.display());
+    }
+    if rectified + skipped.len() != poses.len() {
         return Err(format!(
             "{} of the {} frames in {} were found under {}",
-            n,
+            rectified + skipped.len(),
             poses.len(),
             pose_file.display(),
             root.display()
@@ -98,14 +124,15 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
         .into());
     }
     println!(
-        "{n} frames rectified, {} other files linked → {}",
-        files.len() - n - usize::from(files.contains(&pose_file)),
+        "{rectified} frames rectified, {} left out (bad pose), {linked} other files linked → {}",
+        skipped.len(),
         args.out.display()
     );
     Ok(())
 }
 
-/// Writes one file of the copy; 1 if it was a rectified frame.
+/// Writes one file of the copy (`None`: the pose file, not copied).
+#[allow(clippy::too_many_arguments)]
 fn copy_one(
     src: &Path,
     root: &Path,
@@ -114,9 +141,10 @@ fn copy_one(
     poses: &ceusp_edge::dataset::PoseTable,
     options: RectifyOptions,
     quality: u8,
-) -> Result<usize, Box<dyn std::error::Error + Send + Sync>> {
+    skip_bad_poses: bool,
+) -> Result<Option<Outcome>, Box<dyn std::error::Error + Send + Sync>> {
     if src == pose_file {
-        return Ok(0);
+        return Ok(None);
     }
     let rel = src.strip_prefix(root)?;
     let dst = out.join(rel);
@@ -127,16 +155,23 @@ fn copy_one(
         if fs::hard_link(src, &dst).is_err() {
             fs::copy(src, &dst)?;
         }
-        return Ok(0);
+        return Ok(Some(Outcome::Linked));
     };
     let img = preprocess::load(src)?;
-    let (view, _) = preprocess::rectified(&img, pose, options).map_err(|e| match e {
-        EncoderError::Rectify { error, .. } => EncoderError::Rectify {
-            path: Some(src.to_path_buf()),
-            error,
-        },
-        e => e,
-    })?;
+    let view = match preprocess::rectified(&img, pose, options) {
+        Ok((view, _)) => view,
+        Err(EncoderError::Rectify { error, .. }) if skip_bad_poses => {
+            return Ok(Some(Outcome::Skipped(error.to_string())));
+        }
+        Err(EncoderError::Rectify { error, .. }) => {
+            return Err(EncoderError::Rectify {
+                path: Some(src.to_path_buf()),
+                error,
+            }
+            .into())
+        }
+        Err(e) => return Err(e.into()),
+    };
     // Written beside the target and renamed, so an interrupted run leaves no torn frame.
     let tmp = dst.with_extension("part");
     let format = ImageFormat::from_path(&dst).unwrap_or(ImageFormat::Png);
@@ -152,7 +187,7 @@ fn copy_one(
         std::io::Write::flush(&mut w)?;
     }
     fs::rename(&tmp, &dst)?;
-    Ok(1)
+    Ok(Some(Outcome::Rectified))
 }
 
 /// Every regular file under `root`, sorted.
