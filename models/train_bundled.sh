@@ -3,29 +3,33 @@
 # frozen) -> pick the epoch on a proxy split -> export f32 ONNX -> int8 PTQ -> the
 # quantization report with the Rust pipeline (ceusp report) -> model cards.
 #
-#   bash models/train_bundled.sh DATA SELECT [EPOCHS]
+#   bash models/train_bundled.sh DATA SELECT[:SELECT...] [EPOCHS]
 #
 # DATA is a dataset root in DenseUAV layout (the sim's output, or the real
-# DenseUAV). SELECT is the split the epoch is chosen on: not the training world and
-# not a split you report (the bundled model: a held-out-style sim area,
-# `ceusp sim --style 3 --seed 12 --train 50 --test 150`). EPOCHS defaults to 10.
+# DenseUAV). SELECT is the split the epoch is chosen on (several, `:`-separated: the
+# mean R@1): not the training world and not a split you report. EPOCHS defaults to 10.
+# The bundled model's DATA, SELECTs and command: models/README.md ("The bundled model").
 # Re-running resumes the training run from its last.pt. Environment:
-#   CEUSP_RUN     training run dir       (default models/runs/edge)
+#   CEUSP_RUN     training run dir       (default models/runs/edge_lite0)
 #   CEUSP_BUNDLE  where artifacts go     (default models/bundled)
+#   CEUSP_REPORT  the split `ceusp report` runs on (default DATA)
 #   CEUSP_VENV    the venv of setup.sh   (default ~/.cache/ceusp-edge/venv)
 #   CEUSP_SEED    training seed          (default 0)
 set -euo pipefail
 
 if [[ $# -lt 2 ]]; then
-    sed -n '2,19p' "$0"
+    sed -n '2,17p' "$0"
     exit 2
 fi
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 data="$(realpath "$1")"
-select="$(realpath "$2")"
+select_args=()
+IFS=: read -r -a selects <<< "$2"
+for s in "${selects[@]}"; do select_args+=(--data "$(realpath "$s")"); done
 epochs="${3:-10}"
 run="${CEUSP_RUN:-$here/runs/edge_lite0}"
 dest="${CEUSP_BUNDLE:-$here/bundled}"
+report_data="$(realpath "${CEUSP_REPORT:-$data}")"
 seed="${CEUSP_SEED:-0}"
 venv="${CEUSP_VENV:-$HOME/.cache/ceusp-edge/venv}"
 py="$venv/bin/python"
@@ -46,7 +50,7 @@ step() {
 
 step "$py" -m ceusp.train --data "$data" --out "$run" --preset edge --epochs "$epochs" --fss-every 3 --keep-epochs \
     --no-final-eval --seed "$seed" --resume
-step "$py" -m ceusp.select --data "$select" --checkpoints "$run/epochs" --out "$run/select.json"
+step "$py" -m ceusp.select "${select_args[@]}" --checkpoints "$run/epochs" --out "$run/select.json"
 best="$run/epochs/$("$py" -c 'import json,sys; print(json.load(open(sys.argv[1]))["best"])' "$run/select.json")"
 cp "$best" "$dest/${name}.head.pt"   # what ceusp.adapt starts from (RCA + heads; the backbone is the pip package's)
 step "$py" -m ceusp.export --checkpoint "$best" --out "$dest/${name}_f32.onnx"
@@ -57,7 +61,7 @@ step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --ou
 # kernels make a Python evaluation of the int8 model take ~30 min here.)
 root="$(cd "$here/.." && pwd)"
 step cargo run --release --manifest-path "$root/Cargo.toml" --features cli --bin ceusp -- report \
-    --dataset "$data" --model "$dest/${name}_f32.onnx" --model-int8 "$dest/${name}_int8.onnx" \
+    --dataset "$report_data" --model "$dest/${name}_f32.onnx" --model-int8 "$dest/${name}_int8.onnx" \
     --codec int8 --codec pca64 --codec pcaw32 --codec pcaw64 --codec pcaw128 --shift-every 12 --out "$dest/report"
 
 card_args=()

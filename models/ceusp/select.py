@@ -25,31 +25,43 @@ from .model import GapBaseline
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, type=Path, help="the proxy split (DenseUAV layout)")
+    p.add_argument("--data", required=True, type=Path, action="append",
+                   help="a proxy split (DenseUAV layout); repeat it to choose on the mean R@1 of several "
+                        "(e.g. a held-out-style nadir split and a rectified-oblique one)")
     p.add_argument("--checkpoints", required=True, type=Path, help="a folder of *.pt (e.g. OUT/epochs of --keep-epochs)")
     p.add_argument("--out", type=Path, help="write the table as JSON")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    dataset = load_dataset(args.data)
+    splits = [(d, load_dataset(d)) for d in args.data]
     paths = sorted(args.checkpoints.glob("*.pt"))
     if not paths:
         raise SystemExit(f"no *.pt in {args.checkpoints}")
     first = load_checkpoint_model(paths[0])
-    cache = args.data / ".ceusp-cache"
-    rows = []
-    baseline = GapBaseline(first.backbone_name, first.img_size)
-    m = evaluate_dataset(torch_encoder(baseline), dataset, first.img_size, cache, progress=False)
-    rows.append({"checkpoint": f"untrained ImageNet GAP ({first.backbone_name})", "r1": m["recall"]["1"],
-                 "ap": m["ap"], "sdm1": m["sdm"].get("1")})
+
+    def score(encoder, img_size: int) -> dict:
+        per = {}
+        for root, dataset in splits:
+            m = evaluate_dataset(encoder, dataset, img_size, root / ".ceusp-cache", progress=False)
+            per[str(root)] = {"r1": m["recall"]["1"], "ap": m["ap"], "sdm1": m["sdm"].get("1")}
+        mean = lambda k: sum(v[k] for v in per.values() if v[k] is not None) / len(per)  # noqa: E731
+        row = {"r1": mean("r1"), "ap": mean("ap"), "sdm1": mean("sdm1")}
+        if len(per) > 1:
+            row["splits"] = per
+        return row
+
+    rows = [{"checkpoint": f"untrained ImageNet GAP ({first.backbone_name})",
+             **score(torch_encoder(GapBaseline(first.backbone_name, first.img_size)), first.img_size)}]
     for path in paths:
         model = load_checkpoint_model(path)
-        m = evaluate_dataset(torch_encoder(model), dataset, model.img_size, cache, progress=False)
-        rows.append({"checkpoint": path.name, "r1": m["recall"]["1"], "ap": m["ap"], "sdm1": m["sdm"].get("1")})
-        print(f"{path.name}: R@1 {100 * m['recall']['1']:.2f}  AP {100 * m['ap']:.2f}", flush=True)
+        row = {"checkpoint": path.name, **score(torch_encoder(model), model.img_size)}
+        rows.append(row)
+        print(f"{path.name}: R@1 {100 * row['r1']:.2f}  AP {100 * row['ap']:.2f}", flush=True)
     best = max(rows[1:], key=lambda r: r["r1"])
-    result = {"data": str(args.data), "rows": rows, "best": best["checkpoint"], "floor_r1": rows[0]["r1"]}
-    print(f"floor (untrained GAP) R@1 {100 * rows[0]['r1']:.2f}; best {best['checkpoint']} R@1 {100 * best['r1']:.2f}")
+    data = str(args.data[0]) if len(args.data) == 1 else " + ".join(str(d) for d in args.data)
+    result = {"data": data, "rows": rows, "best": best["checkpoint"], "floor_r1": rows[0]["r1"]}
+    print(f"floor (untrained GAP) R@1 {100 * rows[0]['r1']:.2f}; best {best['checkpoint']} R@1 {100 * best['r1']:.2f}"
+          + (" (mean over the splits)" if len(args.data) > 1 else ""))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
     return result

@@ -74,3 +74,43 @@ def test_adapt_refuses_bad_arguments(edge_run, tmp_path) -> None:
     with pytest.raises(ValueError, match="no tiles"):
         adapt_main(["--checkpoint", str(edge_run / "model.head.pt"), "--tiles", str(tmp_path), "--out",
                     str(tmp_path / "o"), "--no-progress"])
+
+
+def _tile_descriptors(checkpoint, tiny_dataset) -> torch.Tensor:
+    from ceusp.data import ImageCache, load_dataset, to_float_nchw
+
+    model = load_checkpoint_model(checkpoint).eval()
+    paths = [p for p, _ in load_dataset(tiny_dataset).gallery][:16]
+    images = to_float_nchw(ImageCache(paths, model.img_size, progress=False).array)
+    with torch.no_grad():
+        return model(images)
+
+
+def test_adapt_anchor_holds_the_tile_descriptors(edge_run, tiny_dataset, tmp_path) -> None:
+    base = ["--checkpoint", str(edge_run / "model.head.pt"), "--dataset", str(tiny_dataset), "--batch-size", "4",
+            "--no-progress", "--eval-every", "0", "--steps", "6", "--lr", "0.05"]
+    adapt_main([*base, "--out", str(tmp_path / "free")])
+    adapt_main([*base, "--out", str(tmp_path / "anchored"), "--anchor", "50"])
+    start = _tile_descriptors(edge_run / "model.head.pt", tiny_dataset)
+    drift = {name: 1 - (_tile_descriptors(tmp_path / name / "model.pt", tiny_dataset) * start).sum(1).mean() / 5
+             for name in ("free", "anchored")}
+    assert drift["free"] > 0  # the adaptation moved the descriptors at all
+    assert drift["anchored"] < drift["free"] / 2, drift
+    assert json.loads((tmp_path / "anchored" / "config.json").read_text())["anchor"] == 50
+
+
+def test_select_chooses_on_the_mean_of_several_splits(edge_run, tiny_dataset, tmp_path) -> None:
+    import shutil
+
+    from ceusp.select import main as select_main
+    from conftest import write_denseuav
+
+    other = write_denseuav(tmp_path / "other", seed=5)
+    shutil.copy(edge_run / "model.head.pt", tmp_path / "epoch_001.head.pt")
+    result = select_main(["--data", str(tiny_dataset), "--data", str(other), "--checkpoints", str(tmp_path),
+                          "--out", str(tmp_path / "select.json")])
+    row = result["rows"][1]
+    per = [v["r1"] for v in row["splits"].values()]
+    assert len(per) == 2 and row["r1"] == pytest.approx(sum(per) / 2)
+    assert result["best"] == "epoch_001.head.pt" and " + " in result["data"]
+    assert json.loads((tmp_path / "select.json").read_text())["best"] == "epoch_001.head.pt"
