@@ -21,8 +21,8 @@ if ! command -v aarch64-linux-gnu-gcc >/dev/null || ! command -v qemu-aarch64 >/
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc-aarch64-linux-gnu qemu-user >/dev/null
 fi
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
-cargo build --release -q --features cli --bin ceusp
-cargo build --release -q --features cli --bin ceusp --target "$T"
+cargo build --release -q -p ceusp-cli --bin ceusp
+cargo build --release -q -p ceusp-cli --bin ceusp --target "$T"
 out="$CARGO_TARGET_DIR/aarch64-check"
 mkdir -p "$out"
 "$py" - "$out/frame_224.png" <<'PY'

@@ -3,7 +3,7 @@
 # onnxruntime (`python -m ceusp.bench`), f32 and int8, for the bundled edge model (160²)
 # and a ConvNeXt-T CEUSP at 256² (random weights, same export and int8 recipe), with
 # 1 thread and with all cores; tract both as we run it (our graph rewrites,
-# `ceusp_edge::encoder::rewrite`) and stock (`--stock-tract`). Writes benches/ENCODER.md
+# `ceusp_encoder::rewrite`) and stock (`--stock-tract`). Writes benches/ENCODER.md
 # (medians and ratios).
 #
 #   bash benches/encoder.sh            # ~10 min on 2 cores once tract is built
@@ -15,7 +15,7 @@ RUNS="${RUNS:-60}"
 out="$CARGO_TARGET_DIR/encoder-bench"
 mkdir -p "$out"
 bash models/setup.sh >/dev/null
-cargo build --release -q --features cli --bin ceusp
+cargo build --release -q -p ceusp-cli --bin ceusp
 ceusp="$CARGO_TARGET_DIR/release/ceusp"
 if [ ! -f "$out/ceusp_convnext_t_256_int8.onnx" ]; then
   PYTHONPATH=models "$py" -m ceusp.bench --make-convnext-t "$out"
@@ -90,9 +90,9 @@ print(f"Written by `bash benches/encoder.sh` on {cpu} ({cores} cores). Runtimes:
 print("Milliseconds per image. *1 thread*: median latency of one image at a time. "
       f"*{cores} cores*: tract encodes one image per thread, {cores} in flight (1000 / throughput); "
       f"onnxruntime splits each image over {cores} intra-op threads (median latency). "
-      "*tract*: as `ceusp_edge::encoder` runs it, with our graph rewrites "
-      "(`src/encoder/rewrite.rs`) and native kernels (depthwise conv, quantizer, lookup table: "
-      "`src/encoder/depthwise.rs`, `quantize.rs`, `lut.rs`); *stock*: tract's own `into_optimized` "
+      "*tract*: as `ceusp_encoder` runs it, with our graph rewrites "
+      "(`crates/ceusp-encoder/src/rewrite.rs`) and native kernels (depthwise conv, quantizer, lookup table: "
+      "`crates/ceusp-encoder/src/depthwise.rs`, `quantize.rs`, `lut.rs`); *stock*: tract's own `into_optimized` "
       "(`--stock-tract`).\n")
 print(f"| model | precision | tract, 1 thread | stock tract, 1 thread | onnxruntime, 1 thread "
       f"| tract, {cores} cores | stock tract, {cores} cores | onnxruntime, {cores} cores |")

@@ -74,7 +74,7 @@ step "firmware resources (compare with firmware-example/RESOURCES.md)"
 bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"
 
 step "main job: ceusp demo (sim area -> table with the bundled int8 model -> fixes), and the quickstart example"
-cargo run --release --features cli -- demo --out "$CARGO_TARGET_DIR/ceusp-demo"   # the README's main-job command
+cargo run --release -- demo --out "$CARGO_TARGET_DIR/ceusp-demo"   # the README's main-job command
 cargo run --release -p host-tests --example quickstart
 
 step "aarch64: the encoder cross-built and run under qemu-aarch64 (Cortex-A72, Cortex-A53): kernels, descriptors vs x86-64"

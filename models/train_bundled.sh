@@ -56,7 +56,7 @@ step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --ou
 # metrics), both models, exact and table codecs, in one run. (onnxruntime's int8 CPU
 # kernels make a Python evaluation of the int8 model take ~30 min here.)
 root="$(cd "$here/.." && pwd)"
-step cargo run --release --manifest-path "$root/Cargo.toml" --features cli --bin ceusp -- report \
+step cargo run --release --manifest-path "$root/Cargo.toml" -p ceusp-cli --bin ceusp -- report \
     --dataset "$data" --model "$dest/${name}_f32.onnx" --model-int8 "$dest/${name}_int8.onnx" \
     --codec int8 --codec pca64 --codec pcaw32 --codec pcaw64 --codec pcaw128 --shift-every 12 --out "$dest/report"
 

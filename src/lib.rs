@@ -40,44 +40,28 @@
 //! ## Features
 //! - `std` (default): the table builder that writes a `Vec<u8>`, `std::error` integration.
 //! - `defmt`: `defmt::Format` on the public types, for firmware logs.
-//! - `sim`: the synthetic world (procedural city, satellite and drone views) and the
-//!   DenseUAV / University-1652 dataset readers.
-//! - `tract`: the ONNX encoder (tract-onnx) and the image preprocessing of the model's
-//!   input contract.
-//! - `eval`: pipeline accuracy on a labelled split (encode, rank exactly or through a
-//!   table of any codec, score), used by `ceusp eval` / `ceusp report` and the host tests.
-//! - `cli`: the `ceusp` command-line tool.
+//!
+//! ## The other crates of the workspace
+//! - `ceusp-encoder`: the ONNX encoder (tract-onnx) and the image preprocessing of the
+//!   model's input contract;
+//! - `ceusp-sim`: the synthetic world (procedural city, satellite and drone views) and the
+//!   DenseUAV / University-1652 dataset readers;
+//! - `ceusp-cli`: pipeline accuracy on a labelled split (`ceusp_cli::eval`) and the `ceusp`
+//!   command-line tool.
 #![cfg_attr(not(feature = "std"), no_std)]
-// Denied everywhere; the exceptions (std only) are the encoder's native kernels and the
-// x86-64 table-scan variants, which call their AVX-512 / AVX2 builds after run-time
-// feature detection (`encoder::depthwise::kernel`, `encoder::quantize`, `encoder::lut`,
-// `search::simd`).
+// Denied everywhere; the exception (std only) is the x86-64 table-scan variants, which call
+// their AVX-512 / AVX2 builds after run-time feature detection (`search::simd`).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
-#[cfg(all(feature = "sim", not(feature = "std")))]
-compile_error!(
-    "feature `sim` needs `std` (it renders images and writes files); enable `std` or drop `sim`"
-);
-#[cfg(all(feature = "cli", not(feature = "sim")))]
-compile_error!("feature `cli` needs `sim` and `std`; enable them or drop `cli`");
-
-#[cfg(feature = "std")]
-pub mod dataset;
 pub mod descriptor;
-#[cfg(feature = "tract")]
-pub mod encoder;
 mod error;
-#[cfg(feature = "eval")]
-pub mod eval;
 pub mod geo;
 pub mod localize;
 pub mod metrics;
 pub mod protocol;
 pub mod rectify;
 pub mod search;
-#[cfg(feature = "sim")]
-pub mod sim;
 pub mod table;
 pub mod track;
 

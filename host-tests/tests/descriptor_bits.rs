@@ -8,10 +8,9 @@
 
 use std::path::{Path, PathBuf};
 
-use ceusp_edge::dataset::FramePose;
-use ceusp_edge::encoder::preprocess::RectifyOptions;
-use ceusp_edge::encoder::{kernel_isa, Encoder, InputContract};
 use ceusp_edge::rectify::GimbalPose;
+use ceusp_encoder::preprocess::RectifyOptions;
+use ceusp_encoder::{kernel_isa, Encoder, InputContract};
 use sha2::{Digest, Sha256};
 
 /// (kernel ISA, model, case, SHA-256 of the descriptor's little-endian f32 bits).
@@ -33,17 +32,14 @@ fn hash(d: &[f32]) -> String {
 fn descriptors(enc: &Encoder) -> Vec<(&'static str, Vec<f32>)> {
     let drone = repo().join("docs/images/drone_H80.jpg");
     let sat = repo().join("docs/images/sat_H80.jpg");
-    let pose = FramePose {
-        pose: GimbalPose {
-            pitch_deg: -60.0,
-            roll_deg: 1.5,
-            yaw_deg: 37.0,
-            agl_m: 80.0,
-        },
-        camera: "hfov:77.32".into(),
+    let pose = GimbalPose {
+        pitch_deg: -60.0,
+        roll_deg: 1.5,
+        yaw_deg: 37.0,
+        agl_m: 80.0,
     };
     let (posed, _) = enc
-        .encode_posed(&drone, &pose, RectifyOptions::default())
+        .encode_posed(&drone, &pose, "hfov:77.32", RectifyOptions::default())
         .unwrap();
     vec![
         ("drone_H80", enc.encode_path(&drone).unwrap()),

@@ -8,8 +8,8 @@
 
 use std::path::PathBuf;
 
-use ceusp_edge::encoder::{preprocess, Encoder, EncoderError, InputContract};
 use ceusp_edge::{Error, ErrorKind};
+use ceusp_encoder::{preprocess, Encoder, EncoderError, InputContract};
 use serde::Deserialize;
 
 #[derive(Deserialize)]

@@ -9,12 +9,12 @@
 
 use std::path::{Path, PathBuf};
 
-use ceusp_edge::encoder::{Encoder, InputContract};
-use ceusp_edge::eval::flight::{self, FlyOptions};
-use ceusp_edge::eval::{self, Split, TableCodec};
-use ceusp_edge::sim::flight::{render_flight, render_tile_grid, FlightSpec, TileGrid};
-use ceusp_edge::sim::{DatasetSpec, Preset};
+use ceusp_cli::eval::flight::{self, FlyOptions};
+use ceusp_cli::eval::{self, Split, TableCodec};
 use ceusp_edge::track::TrackState;
+use ceusp_encoder::{Encoder, InputContract};
+use ceusp_sim::flight::{render_flight, render_tile_grid, FlightSpec, TileGrid};
+use ceusp_sim::{DatasetSpec, Preset};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -12,13 +12,13 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use ceusp_edge::dataset::PoseTable;
-use ceusp_edge::encoder::preprocess::RectifyOptions;
-use ceusp_edge::encoder::{Encoder, EncoderError, InputContract, Rewrites};
-use ceusp_edge::eval::{self, Scores, Split, TableCodec};
-use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+use ceusp_cli::eval::{self, Scores, Split, TableCodec};
 use ceusp_edge::table::{Gallery, TableError, TableView};
 use ceusp_edge::{Error, ErrorKind};
+use ceusp_encoder::preprocess::RectifyOptions;
+use ceusp_encoder::{Encoder, EncoderError, InputContract, Rewrites};
+use ceusp_sim::dataset::PoseTable;
+use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -195,7 +195,7 @@ fn rectified_oblique_beats_as_shot_and_int8_holds_on_unseen_splits() {
     assert_int8_within("held-out style 3", &sf, &sq, UNSEEN_INT8_POINTS);
 }
 
-/// Our tract graph rewrites (`ceusp_edge::encoder::rewrite`) change how the work is laid
+/// Our tract graph rewrites (`ceusp_encoder::rewrite`) change how the work is laid
 /// out, not what is computed. All rewrites but the native depthwise kernel give the very
 /// same descriptors as stock tract (bit for bit); that kernel sums in another order, so
 /// with it the descriptors move at the level of float rounding (and, in the int8 model,

@@ -6,10 +6,10 @@
 
 use std::path::{Path, PathBuf};
 
-use ceusp_edge::dataset::PoseTable;
-use ceusp_edge::encoder::preprocess::{self, RectifyOptions};
-use ceusp_edge::eval::Split;
-use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+use ceusp_cli::eval::Split;
+use ceusp_encoder::preprocess::{self, RectifyOptions};
+use ceusp_sim::dataset::PoseTable;
+use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 
 /// The same locations rendered twice: nadir north-up (no tilt, no yaw) and oblique.
 fn twin(name: &str, oblique: bool) -> PathBuf {
@@ -78,7 +78,9 @@ fn rectified_oblique_frames_match_the_nadir_frames_of_the_same_ground() {
             .expect("every oblique frame has a pose row");
         let img = preprocess::load(&o.path).unwrap();
         // The nadir frame's footprint (the default) at the nadir frame's size.
-        let (warped, view) = preprocess::rectified(&img, pose, RectifyOptions::default()).unwrap();
+        let (warped, view) =
+            preprocess::rectified(&img, &pose.pose, &pose.camera, RectifyOptions::default())
+                .unwrap();
         let (east, north) = view.centre_offset_m();
         let offset = (east * east + north * north).sqrt();
         assert!(

@@ -4,10 +4,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use ceusp_edge::dataset::{DenseUav, DenseView, GpsTable, Height, SatVintage};
 use ceusp_edge::geo::haversine_m;
-use ceusp_edge::sim::layout::{plan_locations, Split};
-use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+use ceusp_sim::dataset::{DenseUav, DenseView, GpsTable, Height, SatVintage};
+use ceusp_sim::layout::{plan_locations, Split};
+use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 
 /// A smaller-than-tiny world so the test stays within seconds in a dev build.
 fn spec(seed: u64) -> DatasetSpec {
@@ -99,7 +99,7 @@ fn same_seed_gives_identical_files() {
 fn layout_is_denseuav() {
     let ds = DenseUav::open(dataset()).expect("reader accepts the layout");
     let ids =
-        |l: &[ceusp_edge::dataset::Location]| l.iter().map(|l| l.id.clone()).collect::<Vec<_>>();
+        |l: &[ceusp_sim::dataset::Location]| l.iter().map(|l| l.id.clone()).collect::<Vec<_>>();
     assert_eq!(ids(&ds.train_drone), ["000000", "000001", "000002"]);
     assert_eq!(ids(&ds.train_satellite), ids(&ds.train_drone));
     assert_eq!(ids(&ds.query_drone), ["000003", "000004"]);
@@ -192,8 +192,8 @@ fn gps_files_round_trip_to_the_planned_positions() {
 
 #[test]
 fn readers_report_typed_errors() {
-    use ceusp_edge::dataset::DatasetError;
     use ceusp_edge::{Error, ErrorKind};
+    use ceusp_sim::dataset::DatasetError;
     let root = std::env::temp_dir().join(format!("ceusp-sim-bad-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     std::fs::create_dir_all(root.join("train/drone/000000")).unwrap();

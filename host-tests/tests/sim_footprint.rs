@@ -4,16 +4,16 @@
 
 use std::collections::BTreeSet;
 
-use ceusp_edge::dataset::gps::parse_line;
-use ceusp_edge::sim::appearance::Vintage;
-use ceusp_edge::sim::camera::{Camera, Pose};
-use ceusp_edge::sim::geom::Face;
-use ceusp_edge::sim::geom::Obb;
-use ceusp_edge::sim::layout::{gps_entries, plan_locations, render_drone, tile_keys};
-use ceusp_edge::sim::render::{drone_rect, satellite_view, Hit, TileCache};
-use ceusp_edge::sim::sensor::SensorParams;
-use ceusp_edge::sim::world::{Building, RoofStyle, World};
-use ceusp_edge::sim::{DatasetSpec, Preset};
+use ceusp_sim::appearance::Vintage;
+use ceusp_sim::camera::{Camera, Pose};
+use ceusp_sim::dataset::gps::parse_line;
+use ceusp_sim::geom::Face;
+use ceusp_sim::geom::Obb;
+use ceusp_sim::layout::{gps_entries, plan_locations, render_drone, tile_keys};
+use ceusp_sim::render::{drone_rect, satellite_view, Hit, TileCache};
+use ceusp_sim::sensor::SensorParams;
+use ceusp_sim::world::{Building, RoofStyle, World};
+use ceusp_sim::{DatasetSpec, Preset};
 
 fn magenta(p: &[u8]) -> bool {
     p[0] > 120 && p[2] > 120 && (p[1] as i32) < (p[0].min(p[2]) as i32) - 60

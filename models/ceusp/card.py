@@ -40,7 +40,7 @@ def input_contract(size: int) -> dict:
             "mode": "whole image stretched to a square; no crop, aspect ratio not kept",
             "filter": RESIZE_FILTER_NAME,
             "note": "PIL's resize is antialiased: the triangle support scales with the downscale factor, "
-            "ported bit for bit on the Rust side (ceusp_edge::encoder::preprocess::resize_bilinear_pil)",
+            "ported bit for bit on the Rust side (ceusp_encoder::preprocess::resize_bilinear_pil)",
         },
         "normalisation": {"in_graph": True, "mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)},
     }

@@ -7,10 +7,10 @@
 
 use std::path::{Path, PathBuf};
 
+use ceusp_cli::eval::{self, Split, TableCodec};
 use ceusp_edge::descriptor::{QueryCode, CEUSP_DIM};
-use ceusp_edge::encoder::{Encoder, InputContract};
-use ceusp_edge::eval::{self, Split, TableCodec};
-use ceusp_edge::sim::{generate_dataset, DatasetSpec, Preset};
+use ceusp_encoder::{Encoder, InputContract};
+use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 use host_tests::firmware::{write_queries, RecordedQuery, AREA_LOCATIONS};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

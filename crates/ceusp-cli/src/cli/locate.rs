@@ -1,0 +1,135 @@
+//! `ceusp locate`: drone frames → fixes against a flash table.
+
+use std::path::PathBuf;
+
+use ceusp_cli::eval;
+use ceusp_edge::localize::Localizer;
+use ceusp_edge::search::{top_k, TopK};
+use ceusp_edge::table::{Gallery, TableView};
+use clap::Args;
+
+use super::common::{hex, open_encoder, sha256_file, PoseArgs};
+
+/// Candidates the localizer sees per frame.
+const K: usize = 16;
+
+/// `ceusp locate --model M --table T IMAGE…`.
+#[derive(Debug, Args)]
+pub struct LocateArgs {
+    /// Encoder ONNX file (the one the table was built with).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Table image from `ceusp build-table`.
+    #[arg(long)]
+    pub table: PathBuf,
+    /// Drone frames (JPEG, PNG, TIFF).
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+    /// One JSON object per line instead of readable lines.
+    #[arg(long)]
+    pub json: bool,
+    /// Model input side (default: read from the model).
+    #[arg(long)]
+    pub size: Option<u32>,
+    /// Gimbal poses of the frames: each is rectified first, and the fix gives both the
+    /// matched ground point and the drone.
+    #[command(flatten)]
+    pub pose: PoseArgs,
+}
+
+/// Runs `ceusp locate`.
+pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let bytes = std::fs::read(&args.table).map_err(|e| format!("{}: {e}", args.table.display()))?;
+    let table = TableView::parse(&bytes).map_err(|e| format!("{}: {e}", args.table.display()))?;
+    let sha = sha256_file(&args.model)?;
+    let recorded = table.meta().model_sha256;
+    if recorded != [0; 32] && recorded != sha {
+        eprintln!(
+            "warning: the table was built with model sha256 {}…, not {} ({}…)",
+            &hex(&recorded)[..16],
+            args.model.display(),
+            &hex(&sha)[..16]
+        );
+    }
+    let (poses, options) = args.pose.load()?;
+    let encoder = open_encoder(&args.model, args.size)?;
+    let localizer = Localizer::default();
+    let mut failures = 0;
+    for path in &args.images {
+        let encoded: Result<_, String> = match &poses {
+            None => encoder
+                .encode_path(path)
+                .map(|d| (d, None))
+                .map_err(|e| e.to_string()),
+            Some(table) => {
+                let row = table
+                    .get(path)
+                    .or_else(|| std::fs::canonicalize(path).ok().and_then(|c| table.get(&c)));
+                match row {
+                    Some(pose) => encoder
+                        .encode_posed(path, &pose.pose, &pose.camera, options)
+                        .map(|(d, view)| (d, Some(view)))
+                        .map_err(|e| e.to_string()),
+                    None => Err("no row for this frame in the pose file".to_string()),
+                }
+            }
+        };
+        let result = encoded.and_then(|(d, view)| {
+            let (codes, scale) = eval::query_code(&table, &d).map_err(|e| e.to_string())?;
+            let q = ceusp_edge::descriptor::Query::new(&codes, scale).map_err(|e| e.to_string())?;
+            let top: TopK<K> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
+            let fix = localizer.fix(&top).map_err(|e| e.to_string())?;
+            // The match is the ground seen at the image centre; the drone is offset
+            // from it by the camera's tilt.
+            let drone = view.as_ref().map(|v| v.drone_position(fix.position));
+            Ok((fix, drone))
+        });
+        match result {
+            Ok((fix, drone)) if args.json => println!(
+                "{}",
+                serde_json::json!({
+                    "image": path.display().to_string(),
+                    "lat": fix.position.lat_deg(),
+                    "lon": fix.position.lon_deg(),
+                    "drone_lat": drone.unwrap_or(fix.position).lat_deg(),
+                    "drone_lon": drone.unwrap_or(fix.position).lon_deg(),
+                    "rectified": drone.is_some(),
+                    "best_tile": fix.best_tile,
+                    "best_lat": fix.best_position.lat_deg(),
+                    "best_lon": fix.best_position.lon_deg(),
+                    "score": fix.score,
+                    "confidence": fix.confidence,
+                    "support": fix.support,
+                })
+            ),
+            Ok((fix, drone)) => println!(
+                "{}: {:.7}, {:.7}  tile {} (score {:.4}, confidence {:.4}, {} tiles averaged){}",
+                path.display(),
+                fix.position.lat_deg(),
+                fix.position.lon_deg(),
+                fix.best_tile,
+                fix.score,
+                fix.confidence,
+                fix.support,
+                drone
+                    .map(|d| format!("; drone at {:.7}, {:.7}", d.lat_deg(), d.lon_deg()))
+                    .unwrap_or_default()
+            ),
+            Err(e) => {
+                failures += 1;
+                if args.json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"image": path.display().to_string(), "error": e})
+                    );
+                } else {
+                    eprintln!("{}: {e}", path.display());
+                }
+            }
+        }
+    }
+    if failures > 0 {
+        return Err(format!("{failures} of {} images gave no fix", args.images.len()).into());
+    }
+    Ok(())
+}

@@ -1,0 +1,176 @@
+//! `ceusp rectify`: a copy of a posed dataset with every posed frame warped to the
+//! north-up nadir view the encoder sees, so training and fine-tuning use the exact warp
+//! of `ceusp eval --pose` and `ceusp locate --pose`.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use ceusp_encoder::preprocess::{self, RectifyOptions};
+use ceusp_encoder::EncoderError;
+use clap::Args;
+use image::codecs::jpeg::JpegEncoder;
+use image::ImageFormat;
+use rayon::prelude::*;
+
+use super::common::PoseArgs;
+use super::progress::bar;
+
+/// `ceusp rectify --dataset ROOT --out OUT`.
+#[derive(Debug, Args)]
+pub struct RectifyArgs {
+    /// Dataset root (DenseUAV layout, or any folder of frames) holding the posed frames.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Where the copy goes (must not exist yet, or be empty). Frames in the pose file are
+    /// written rectified under the same names; every other file is hard-linked (copied
+    /// where links are not possible), the pose file itself is left out.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The poses (default: `ROOT/pose.csv`) and the footprint.
+    #[command(flatten)]
+    pub pose: PoseArgs,
+    /// JPEG quality of rectified `.jpg`/`.jpeg` frames (TIFF and PNG stay lossless; any other
+    /// extension gets PNG bytes).
+    #[arg(long, default_value_t = 95, value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub quality: u8,
+}
+
+/// Runs `ceusp rectify`.
+pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let root = args
+        .dataset
+        .canonicalize()
+        .map_err(|e| format!("{}: {e}", args.dataset.display()))?;
+    // Canonical, so the table's frame paths are the ones the walk below yields.
+    let pose_file = args
+        .pose
+        .pose
+        .clone()
+        .unwrap_or_else(|| root.join("pose.csv"));
+    let pose_file = pose_file
+        .canonicalize()
+        .map_err(|e| format!("{}: {e}", pose_file.display()))?;
+    args.pose.pose = Some(pose_file.clone());
+    let (poses, options) = args.pose.load()?;
+    let poses = poses.ok_or("no pose table")?;
+    if args.out.exists() && fs::read_dir(&args.out)?.next().is_some() {
+        return Err(format!(
+            "{} exists and is not empty; nothing written",
+            args.out.display()
+        )
+        .into());
+    }
+    let files = walk(&root)?;
+    let out_abs = std::path::absolute(&args.out)?;
+    if out_abs.starts_with(&root) {
+        return Err(format!("--out {} lies inside the dataset", args.out.display()).into());
+    }
+    fs::create_dir_all(&out_abs)?;
+
+    let progress = bar(files.len(), "files");
+    let rectified: Vec<usize> = files
+        .par_iter()
+        .map(|src| {
+            let r = copy_one(
+                src,
+                &root,
+                &out_abs,
+                &pose_file,
+                &poses,
+                options,
+                args.quality,
+            );
+            progress.inc(1);
+            r
+        })
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    progress.finish_and_clear();
+    let n: usize = rectified.iter().sum();
+    if n != poses.len() {
+        return Err(format!(
+            "{} of the {} frames in {} were found under {}",
+            n,
+            poses.len(),
+            pose_file.display(),
+            root.display()
+        )
+        .into());
+    }
+    println!(
+        "{n} frames rectified, {} other files linked → {}",
+        files.len() - n - usize::from(files.contains(&pose_file)),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Writes one file of the copy; 1 if it was a rectified frame.
+fn copy_one(
+    src: &Path,
+    root: &Path,
+    out: &Path,
+    pose_file: &Path,
+    poses: &ceusp_sim::dataset::PoseTable,
+    options: RectifyOptions,
+    quality: u8,
+) -> Result<usize, Box<dyn std::error::Error + Send + Sync>> {
+    if src == pose_file {
+        return Ok(0);
+    }
+    let rel = src.strip_prefix(root)?;
+    let dst = out.join(rel);
+    if let Some(parent) = dst.parent() {
+        fs::create_dir_all(parent)?;
+    }
+    let Some(pose) = poses.get(src) else {
+        if fs::hard_link(src, &dst).is_err() {
+            fs::copy(src, &dst)?;
+        }
+        return Ok(0);
+    };
+    let img = preprocess::load(src)?;
+    let (view, _) =
+        preprocess::rectified(&img, &pose.pose, &pose.camera, options).map_err(|e| match e {
+            EncoderError::Rectify { error, .. } => EncoderError::Rectify {
+                path: Some(src.to_path_buf()),
+                error,
+            },
+            e => e,
+        })?;
+    // Written beside the target and renamed, so an interrupted run leaves no torn frame.
+    let tmp = dst.with_extension("part");
+    let format = ImageFormat::from_path(&dst).unwrap_or(ImageFormat::Png);
+    {
+        let mut w = std::io::BufWriter::new(fs::File::create(&tmp)?);
+        match format {
+            ImageFormat::Jpeg => {
+                view.write_with_encoder(JpegEncoder::new_with_quality(&mut w, quality))?
+            }
+            ImageFormat::Tiff | ImageFormat::Png => view.write_to(&mut w, format)?,
+            _ => view.write_to(&mut w, ImageFormat::Png)?,
+        }
+        std::io::Write::flush(&mut w)?;
+    }
+    fs::rename(&tmp, &dst)?;
+    Ok(1)
+}
+
+/// Every regular file under `root`, sorted.
+fn walk(root: &Path) -> Result<Vec<PathBuf>, std::io::Error> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in fs::read_dir(&dir)? {
+            let entry = entry?;
+            let kind = entry.file_type()?;
+            if kind.is_dir() {
+                stack.push(entry.path());
+            } else if kind.is_file() {
+                out.push(entry.path());
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}

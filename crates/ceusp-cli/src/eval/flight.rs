@@ -1,0 +1,534 @@
+//! Sequential localization over a flight: every frame is localized
+//! twice against the same table — alone (full scan, the per-frame fix) and through the
+//! [`Tracker`] (search window from the prediction, gating, abstention) — and both are
+//! scored in metres against the flight's ground truth.
+//!
+//! A flight directory is what `ceusp sim flight` writes (or a real log in the same
+//! layout): `trajectory.csv` with `frame,time_s,lat,lon,…,file` columns and the frames.
+//!
+//! ```no_run
+//! use ceusp_encoder::{Encoder, InputContract};
+//! use ceusp_cli::eval::flight::{self, FlyOptions};
+//! let frames = flight::read_trajectory("flight".as_ref())?;
+//! let enc = Encoder::load("models/bundled/ceusp_edge_int8.onnx".as_ref(), InputContract::new(160))?;
+//! let d = flight::encode_frames(&enc, &frames, None, &|_| {})?;
+//! let table = std::fs::read("table.bin")?;
+//! let run = flight::fly(&table, &frames, &d, &FlyOptions::default())?;
+//! let s = flight::summarize(&run, &FlyOptions::default());
+//! println!("per frame {:.1} m, tracked {:.1} m (median)", s.raw.median_m, s.tracked.median_m);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::{percentile, EvalError};
+use ceusp_edge::geo::{haversine_m, GeoPoint};
+use ceusp_edge::localize::{Fix, Localizer};
+use ceusp_edge::search::{top_k, QueryBuf, TopK};
+use ceusp_edge::table::TableView;
+use ceusp_edge::track::{
+    Calibration, Decision, Estimate, Odometry, TrackState, Tracker, TrackerConfig,
+};
+use ceusp_encoder::Encoder;
+
+/// Matches the localizer sees per frame.
+pub const TOP_K: usize = 16;
+
+/// Bins of the confidence calibration (over `[0, CALIBRATION_MAX]`).
+pub const CALIBRATION_BINS: usize = 20;
+/// Upper end of the calibrated confidence range (cosine margin; larger values share
+/// the last bin).
+pub const CALIBRATION_MAX: f32 = 0.2;
+
+/// One frame of a flight log.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlightFrame {
+    /// Frame number.
+    pub index: usize,
+    /// Seconds since the start.
+    pub time_s: f64,
+    /// True position.
+    pub truth: GeoPoint,
+    /// The image.
+    pub path: PathBuf,
+}
+
+/// Reads `dir/trajectory.csv` (header with at least `frame`, `time_s`, `lat`, `lon`,
+/// `file`; file names relative to `dir`).
+pub fn read_trajectory(dir: &Path) -> Result<Vec<FlightFrame>, EvalError> {
+    let csv = dir.join("trajectory.csv");
+    let text = std::fs::read_to_string(&csv).map_err(|source| EvalError::Io {
+        path: csv.clone(),
+        source,
+    })?;
+    let mut lines = text.lines().enumerate();
+    let header: Vec<&str> = lines
+        .next()
+        .map(|(_, h)| h.split(',').map(str::trim).collect())
+        .unwrap_or_default();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| EvalError::BadCsv {
+                path: csv.clone(),
+                line: 1,
+                reason: format!("no `{name}` column"),
+            })
+    };
+    let (c_frame, c_time, c_lat, c_lon, c_file) = (
+        col("frame")?,
+        col("time_s")?,
+        col("lat")?,
+        col("lon")?,
+        col("file")?,
+    );
+    let mut out: Vec<FlightFrame> = Vec::new();
+    for (n, line) in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cols: Vec<&str> = line.split(',').map(str::trim).collect();
+        let bad = |reason: String| EvalError::BadCsv {
+            path: csv.clone(),
+            line: n + 1,
+            reason,
+        };
+        let get = |c: usize| {
+            cols.get(c)
+                .copied()
+                .ok_or_else(|| bad("too few columns".into()))
+        };
+        let num = |c: usize| -> Result<f64, EvalError> {
+            get(c)?
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(format!("column {} is not a number", c + 1)))
+        };
+        let index = get(c_frame)?
+            .parse::<usize>()
+            .map_err(|_| bad("frame is not an integer".into()))?;
+        let time_s = num(c_time)?;
+        if out.last().is_some_and(|f| time_s < f.time_s) {
+            return Err(bad("time goes backwards".into()));
+        }
+        let truth =
+            GeoPoint::from_degrees(num(c_lat)?, num(c_lon)?).map_err(|e| bad(e.to_string()))?;
+        let path = dir.join(get(c_file)?);
+        if !path.is_file() {
+            return Err(EvalError::MissingFile(path));
+        }
+        out.push(FlightFrame {
+            index,
+            time_s,
+            truth,
+            path,
+        });
+    }
+    if out.is_empty() {
+        return Err(EvalError::BadInput(format!("{}: no frames", csv.display())));
+    }
+    Ok(out)
+}
+
+/// Gaussian blur (σ in model-input pixels) applied to spoiled frames: a frame smeared by
+/// motion or a dirty lens, that still goes through the whole pipeline.
+pub const SPOIL_BLUR_SIGMA: f32 = 6.0;
+
+/// Descriptors of the frames, in order; frames whose index is in `spoil` are blurred
+/// (see [`SPOIL_BLUR_SIGMA`]) before encoding.
+pub fn encode_frames(
+    encoder: &Encoder,
+    frames: &[FlightFrame],
+    spoil: Option<Range<usize>>,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Vec<f32>>, EvalError> {
+    super::encode_files(
+        encoder,
+        frames,
+        |f| &f.path,
+        |f, rgb| {
+            if spoil.as_ref().is_some_and(|r| r.contains(&f.index)) {
+                image::imageops::blur(&rgb, SPOIL_BLUR_SIGMA)
+            } else {
+                rgb
+            }
+        },
+        progress,
+    )
+}
+
+/// How a flight is localized and scored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlyOptions {
+    /// The tracker (its `min_confidence` is the abstention threshold).
+    pub tracker: TrackerConfig,
+    /// The per-frame estimator.
+    pub localizer: Localizer,
+    /// A fix farther than this from the truth is a false fix, metres.
+    pub false_fix_m: f64,
+    /// Simulated autopilot velocity: the true velocity (central difference of the
+    /// trajectory) plus Gaussian noise of this standard deviation per axis, m/s, fused by
+    /// the tracker (see [`Tracker::predict`]). `None`: vision only.
+    pub odometry_sigma_mps: Option<f64>,
+}
+
+impl Default for FlyOptions {
+    /// Default tracker and localizer; a false fix is one more than 100 m off.
+    fn default() -> Self {
+        FlyOptions {
+            tracker: TrackerConfig::default(),
+            localizer: Localizer::default(),
+            false_fix_m: 100.0,
+            odometry_sigma_mps: None,
+        }
+    }
+}
+
+/// What happened on one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameResult {
+    /// Frame number.
+    pub index: usize,
+    /// Seconds since the start.
+    pub time_s: f64,
+    /// True position.
+    pub truth: GeoPoint,
+    /// The per-frame fix from a full scan (the baseline).
+    pub raw: Option<Fix>,
+    /// The fix the tracked pipeline made in its search window (or full scan).
+    pub windowed: Option<Fix>,
+    /// The tracker's output: `Some` only while tracking (else it abstains).
+    pub tracked: Option<Estimate>,
+    /// Tracker state after the frame.
+    pub state: TrackState,
+    /// What the tracker did with the fix.
+    pub decision: Decision,
+    /// Radius of the search window, metres (`None`: full scan).
+    pub window_m: Option<f64>,
+}
+
+impl FrameResult {
+    /// Error of the per-frame fix, metres.
+    pub fn raw_error_m(&self) -> Option<f64> {
+        self.raw.map(|f| haversine_m(f.position, self.truth))
+    }
+
+    /// Error of the tracked estimate, metres.
+    pub fn tracked_error_m(&self) -> Option<f64> {
+        self.tracked.map(|e| haversine_m(e.position, self.truth))
+    }
+}
+
+/// Localizes every frame alone and through the tracker (see the module docs).
+pub fn fly(
+    table_image: &[u8],
+    frames: &[FlightFrame],
+    descriptors: &[Vec<f32>],
+    opts: &FlyOptions,
+) -> Result<Vec<FrameResult>, EvalError> {
+    if frames.len() != descriptors.len() {
+        return Err(EvalError::BadInput(format!(
+            "{} frames but {} descriptors",
+            frames.len(),
+            descriptors.len()
+        )));
+    }
+    let table = TableView::parse(table_image)?;
+    let mut tracker =
+        Tracker::new(opts.tracker).map_err(|e| EvalError::BadInput(format!("tracker: {e}")))?;
+    let bad = |e: &dyn std::fmt::Display| EvalError::BadInput(e.to_string());
+    let mut out = Vec::with_capacity(frames.len());
+    let Some(first) = frames.first() else {
+        return Ok(out);
+    };
+    let frame = ceusp_edge::geo::LocalFrame::new(first.truth);
+    let mut noise = Gauss(0x9e37_79b9_7f4a_7c15);
+    for (i, (f, d)) in frames.iter().zip(descriptors).enumerate() {
+        let odometry = opts.odometry_sigma_mps.and_then(|sigma| {
+            let (a, b) = (
+                &frames[i.saturating_sub(1)],
+                &frames[(i + 1).min(frames.len() - 1)],
+            );
+            let dt = b.time_s - a.time_s;
+            let (pa, pb) = (frame.to_local(a.truth), frame.to_local(b.truth));
+            (dt > 0.0 && sigma > 0.0).then(|| Odometry {
+                east_mps: (pb.east_m - pa.east_m) / dt + sigma * noise.next(),
+                north_mps: (pb.north_m - pa.north_m) / dt + sigma * noise.next(),
+                sigma_mps: sigma,
+            })
+        });
+        let q = QueryBuf::prepare(&table, d).map_err(|e| bad(&e))?;
+        let full: TopK<TOP_K> = top_k(&table, &q.as_query(), None).map_err(|e| bad(&e))?;
+        let raw = opts.localizer.fix(&full).ok();
+        tracker.predict(f.time_s, odometry).map_err(|e| bad(&e))?;
+        let window = tracker.search_window();
+        let windowed = match window {
+            None => raw,
+            Some(w) => {
+                let top: TopK<TOP_K> =
+                    top_k(&table, &q.as_query(), Some(&w)).map_err(|e| bad(&e))?;
+                opts.localizer.fix(&top).ok()
+            }
+        };
+        let t = match (window, full.first()) {
+            (Some(_), Some(best)) => tracker.update_windowed(windowed.as_ref(), best.score),
+            _ => tracker.update(windowed.as_ref()),
+        }
+        .map_err(|e| bad(&e))?;
+        out.push(FrameResult {
+            index: f.index,
+            time_s: f.time_s,
+            truth: f.truth,
+            raw,
+            windowed,
+            tracked: t.estimate,
+            state: t.state,
+            decision: t.decision,
+            window_m: window.map(|w| w.radius_m),
+        });
+    }
+    Ok(out)
+}
+
+/// Deterministic standard normal samples (xorshift64 + Box–Muller) for the simulated
+/// odometry noise.
+struct Gauss(u64);
+
+impl Gauss {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn next(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+/// Fits the confidence → P(correct) calibration on a flight with ground truth: a fix is
+/// correct when it is within `false_fix_m` of the truth.
+pub fn calibrate(
+    run: &[FrameResult],
+    false_fix_m: f64,
+) -> Result<Calibration<CALIBRATION_BINS>, EvalError> {
+    Calibration::fit(
+        CALIBRATION_MAX,
+        run.iter().filter_map(|r| {
+            r.raw.map(|f| {
+                (
+                    f.confidence,
+                    haversine_m(f.position, r.truth) <= false_fix_m,
+                )
+            })
+        }),
+    )
+    .map_err(|e| EvalError::BadInput(format!("calibration: {e}")))
+}
+
+/// Error statistics in metres (radial error from the truth). CEP50/CEP95 are the radii
+/// of the circles about the truth holding 50 % / 95 % of the estimates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct ErrorStats {
+    /// Frames with an estimate.
+    pub frames: usize,
+    /// Median error (= CEP50).
+    pub median_m: f64,
+    /// 95th percentile (= CEP95).
+    pub p95_m: f64,
+    /// Mean error.
+    pub mean_m: f64,
+    /// Largest error.
+    pub max_m: f64,
+}
+
+impl ErrorStats {
+    /// Statistics of radial errors in metres.
+    pub fn of(errors: &[f64]) -> ErrorStats {
+        if errors.is_empty() {
+            return ErrorStats::default();
+        }
+        ErrorStats {
+            frames: errors.len(),
+            median_m: percentile(errors, 0.5),
+            p95_m: percentile(errors, 0.95),
+            mean_m: errors.iter().sum::<f64>() / errors.len() as f64,
+            max_m: errors.iter().copied().fold(0.0, f64::max),
+        }
+    }
+}
+
+/// One abstention threshold: how many frames get a fix, and how many of those are false.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CoveragePoint {
+    /// Confidence threshold (fixes with confidence ≥ it are emitted).
+    pub threshold: f32,
+    /// Share of frames with a fix.
+    pub coverage: f64,
+    /// Share of emitted fixes farther than `false_fix_m` from the truth.
+    pub false_fix_rate: f64,
+}
+
+/// The flight's scores.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FlightSummary {
+    /// Frames flown.
+    pub frames: usize,
+    /// A false fix is farther than this from the truth, metres.
+    pub false_fix_m: f64,
+    /// Per-frame fixes (full scan, no abstention): error over all frames.
+    pub raw: ErrorStats,
+    /// Share of per-frame fixes that are false.
+    pub raw_false_fix_rate: f64,
+    /// Per-frame fixes on the frames the tracker reported (same frames as `tracked`).
+    pub raw_on_tracked_frames: ErrorStats,
+    /// The tracker's estimates (emitted only while tracking).
+    pub tracked: ErrorStats,
+    /// Share of frames with a tracked estimate.
+    pub tracked_coverage: f64,
+    /// Share of tracked estimates that are false.
+    pub tracked_false_fix_rate: f64,
+    /// Largest tracked error, metres (the test bound: no fix beyond the gate).
+    pub tracked_max_m: f64,
+    /// Seconds from the first frame to the first tracked estimate.
+    pub time_to_first_fix_s: Option<f64>,
+    /// Frames in state Lost.
+    pub lost_frames: usize,
+    /// Per-frame abstention curve: coverage and false-fix rate against the confidence
+    /// threshold (one point per calibration bin edge).
+    pub abstention: Vec<CoveragePoint>,
+}
+
+/// Scores a flight.
+pub fn summarize(run: &[FrameResult], opts: &FlyOptions) -> FlightSummary {
+    let raw: Vec<f64> = run.iter().filter_map(FrameResult::raw_error_m).collect();
+    let tracked: Vec<f64> = run
+        .iter()
+        .filter_map(FrameResult::tracked_error_m)
+        .collect();
+    let raw_on_tracked: Vec<f64> = run
+        .iter()
+        .filter(|r| r.tracked.is_some())
+        .filter_map(FrameResult::raw_error_m)
+        .collect();
+    let false_rate = |e: &[f64]| {
+        if e.is_empty() {
+            0.0
+        } else {
+            e.iter().filter(|&&m| m > opts.false_fix_m).count() as f64 / e.len() as f64
+        }
+    };
+    let n = run.len().max(1) as f64;
+    let t0 = run.first().map_or(0.0, |r| r.time_s);
+    let abstention = (0..=CALIBRATION_BINS)
+        .map(|b| {
+            let threshold = CALIBRATION_MAX * b as f32 / CALIBRATION_BINS as f32;
+            let emitted: Vec<f64> = run
+                .iter()
+                .filter(|r| r.raw.is_some_and(|f| f.confidence >= threshold))
+                .filter_map(FrameResult::raw_error_m)
+                .collect();
+            CoveragePoint {
+                threshold,
+                coverage: emitted.len() as f64 / n,
+                false_fix_rate: false_rate(&emitted),
+            }
+        })
+        .collect();
+    FlightSummary {
+        frames: run.len(),
+        false_fix_m: opts.false_fix_m,
+        raw: ErrorStats::of(&raw),
+        raw_false_fix_rate: false_rate(&raw),
+        raw_on_tracked_frames: ErrorStats::of(&raw_on_tracked),
+        tracked: ErrorStats::of(&tracked),
+        tracked_coverage: tracked.len() as f64 / n,
+        tracked_false_fix_rate: false_rate(&tracked),
+        tracked_max_m: tracked.iter().copied().fold(0.0, f64::max),
+        time_to_first_fix_s: run
+            .iter()
+            .find(|r| r.tracked.is_some())
+            .map(|r| r.time_s - t0),
+        lost_frames: run.iter().filter(|r| r.state == TrackState::Lost).count(),
+        abstention,
+    }
+}
+
+/// Seconds from the end of a bad stretch (frames `segment`) until the tracker reports an
+/// estimate within `within_m` of the truth again; `None` if it never does.
+pub fn recovery_s(run: &[FrameResult], segment: &Range<usize>, within_m: f64) -> Option<f64> {
+    let end = run.iter().find(|r| r.index >= segment.end)?;
+    run.iter()
+        .filter(|r| r.index >= segment.end)
+        .find(|r| r.tracked_error_m().is_some_and(|e| e <= within_m))
+        .map(|r| r.time_s - end.time_s)
+}
+
+/// Parses `A..B` (frame indices, end exclusive).
+pub fn parse_range(s: &str) -> Result<Range<usize>, String> {
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| format!("`{s}`: want START..END"))?;
+    let (a, b) = (a.trim().parse::<usize>(), b.trim().parse::<usize>());
+    match (a, b) {
+        (Ok(a), Ok(b)) if a < b => Ok(a..b),
+        _ => Err(format!("`{s}`: want START..END with START < END")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_parse_or_say_why() {
+        assert_eq!(parse_range("10..25"), Ok(10..25));
+        assert!(parse_range("25..10").is_err());
+        assert!(parse_range("10").is_err());
+        assert!(parse_range("a..b").is_err());
+    }
+
+    #[test]
+    fn trajectory_errors_are_typed() {
+        let dir = std::env::temp_dir().join(format!("ceusp-traj-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert!(matches!(read_trajectory(&dir), Err(EvalError::Io { .. })));
+        std::fs::write(dir.join("trajectory.csv"), "frame,lat,lon,file\n").unwrap();
+        assert!(matches!(
+            read_trajectory(&dir),
+            Err(EvalError::BadCsv { .. })
+        ));
+        std::fs::write(dir.join("a.jpg"), b"x").unwrap();
+        // The trajectory with these rows under the header, read back.
+        let with_rows = |rows: &str| {
+            let csv = format!("frame,time_s,lat,lon,file\n{rows}");
+            std::fs::write(dir.join("trajectory.csv"), csv).unwrap();
+            read_trajectory(&dir)
+        };
+        assert!(matches!(
+            with_rows("0,0,30.1,120.1,a.jpg\n1,nan,30.1,120.1,a.jpg\n"),
+            Err(EvalError::BadCsv { line: 3, .. })
+        ));
+        assert!(matches!(
+            with_rows("0,1,30.1,120.1,a.jpg\n1,0,30.1,120.1,a.jpg\n"),
+            Err(EvalError::BadCsv { line: 3, .. })
+        ));
+        assert!(matches!(
+            with_rows("0,0,30.1,120.1,missing.jpg\n"),
+            Err(EvalError::MissingFile(_))
+        ));
+        assert!(matches!(
+            with_rows("0,0,95,120.1,a.jpg\n"),
+            Err(EvalError::BadCsv { .. })
+        ));
+        assert_eq!(with_rows("0,0,30.1,120.1,a.jpg\n").unwrap().len(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

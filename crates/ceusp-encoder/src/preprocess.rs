@@ -1,0 +1,358 @@
+//! The model's input contract, on the Rust side: decode → 8-bit RGB → resize the whole
+//! image to S×S with PIL's bilinear resampling, bit for bit → `f32` NCHW in [0, 1].
+//!
+//! It mirrors `models/ceusp/data.py::load_image` (PIL `convert("RGB")`, 16-bit grey
+//! scaled by 1/257 with rounding, alpha dropped, `Image.Resampling.BILINEAR`); mean/std
+//! normalisation is inside the ONNX graph. `host-tests/tests/encoder_onnx.rs` measures
+//! how close the two pipelines are.
+
+use std::path::Path;
+
+use image::{DynamicImage, RgbImage};
+
+use super::EncoderError;
+use ceusp_edge::rectify::{CameraModel, GimbalPose, GroundView};
+
+/// Decodes an image file (JPEG, PNG, TIFF; grey, 16-bit and alpha included).
+pub fn load(path: &Path) -> Result<DynamicImage, EncoderError> {
+    let bytes = std::fs::read(path).map_err(|e| EncoderError::io(path, e))?;
+    decode(&bytes).map_err(|e| e.with_path(path))
+}
+
+/// Decodes an in-memory image, guessing the format from its magic bytes, and turns it
+/// upright by its EXIF orientation tag when it carries one (phones and some drone
+/// cameras store frames sideways with a tag instead of rotating the pixels).
+///
+/// A JPEG cut short is rejected: the JPEG decoder fills missing scan data with grey and
+/// reports success, which would silently turn a broken frame into a wrong fix.
+pub fn decode(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
+    let mut img = decode_pixels(bytes)?;
+    img.apply_orientation(exif_orientation(bytes));
+    Ok(img)
+}
+
+/// The EXIF orientation of an encoded image (`NoTransforms` when it has none, or when the
+/// metadata cannot be read: the pixels decode regardless).
+pub fn exif_orientation(bytes: &[u8]) -> image::metadata::Orientation {
+    use image::ImageDecoder;
+    let none = image::metadata::Orientation::NoTransforms;
+    let Ok(reader) = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()
+    else {
+        return none;
+    };
+    match reader.into_decoder() {
+        Ok(mut decoder) => decoder.orientation().unwrap_or(none),
+        Err(_) => none,
+    }
+}
+
+fn decode_pixels(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
+    if bytes.starts_with(&[0xFF, 0xD8]) && !jpeg_ends_after_last_scan(bytes) {
+        return Err(EncoderError::BadImage {
+            path: None,
+            message: "truncated JPEG: no end-of-image marker after the last scan".into(),
+        });
+    }
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        if let Some(rgb) = decode_jpeg_libjpeg(bytes)? {
+            return Ok(DynamicImage::ImageRgb8(rgb));
+        }
+    }
+    image::load_from_memory(bytes).map_err(EncoderError::from_image)
+}
+
+/// Largest JPEG accepted, in pixels (a 16-bit header can announce 4 gigapixels).
+pub const MAX_JPEG_PIXELS: u64 = 64 << 20;
+
+/// Decodes a JPEG with libjpeg (mozjpeg, a libjpeg-turbo fork, built from source): the
+/// same integer IDCT, fancy upsampling and colour conversion as the libjpeg-turbo inside
+/// Pillow, so decoded pixels equal the training side's bit for bit (the pure-Rust
+/// decoder differs by up to 2 levels, 1.8e-3 per descriptor component).
+///
+/// `Ok(None)` for colour spaces libjpeg cannot turn into RGB (CMYK, YCCK): the caller
+/// falls back to the `image` crate. libjpeg reports fatal errors by unwinding out of its
+/// error handler; they are caught here and become `BadImage`.
+fn decode_jpeg_libjpeg(bytes: &[u8]) -> Result<Option<RgbImage>, EncoderError> {
+    let bad = |message: String| EncoderError::BadImage {
+        path: None,
+        message,
+    };
+    let result = std::panic::catch_unwind(|| -> Result<Option<RgbImage>, String> {
+        let d = mozjpeg::Decompress::new_mem(bytes).map_err(|e| e.to_string())?;
+        if matches!(
+            d.color_space(),
+            mozjpeg::ColorSpace::JCS_CMYK | mozjpeg::ColorSpace::JCS_YCCK
+        ) {
+            return Ok(None);
+        }
+        let (w, h) = (d.width() as u64, d.height() as u64);
+        if w == 0 || h == 0 || w * h > MAX_JPEG_PIXELS {
+            return Err(format!(
+                "JPEG of {w}×{h} pixels (at most {MAX_JPEG_PIXELS} accepted)"
+            ));
+        }
+        let mut started = d.rgb().map_err(|e| e.to_string())?;
+        let (w, h) = (started.width() as u32, started.height() as u32);
+        let flat: Vec<u8> = started.read_scanlines().map_err(|e| e.to_string())?;
+        started.finish().map_err(|e| e.to_string())?;
+        RgbImage::from_raw(w, h, flat)
+            .map(Some)
+            .ok_or_else(|| "JPEG decoder returned fewer rows than the header".to_string())
+    });
+    match result {
+        Ok(Ok(img)) => Ok(img),
+        Ok(Err(message)) => Err(bad(format!("JPEG: {message}"))),
+        Err(payload) => {
+            let message = payload
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "libjpeg error".into());
+            Err(bad(format!("JPEG: {message}")))
+        }
+    }
+}
+
+/// Whether an end-of-image marker (`FF D9`) follows the last start-of-scan (`FF DA`).
+/// Neither byte pair can occur inside entropy-coded data (`FF` is stuffed as `FF 00`);
+/// comparing the last of each keeps an EXIF thumbnail's own EOI from counting.
+fn jpeg_ends_after_last_scan(bytes: &[u8]) -> bool {
+    let last = |m: u8| bytes.windows(2).rposition(|w| w[0] == 0xFF && w[1] == m);
+    match (last(0xDA), last(0xD9)) {
+        (Some(sos), Some(eoi)) => eoi > sos,
+        _ => false,
+    }
+}
+
+/// How a posed frame is rectified: the ground footprint and the output side.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct RectifyOptions {
+    /// Side of the ground square, metres (default: what the same camera would see
+    /// looking straight down from the same height, across its width; DenseUAV's tiles
+    /// of each flight height follow the same rule).
+    pub footprint_m: Option<f64>,
+    /// Output side, pixels (default: the frame's shorter side).
+    pub out_px: Option<u32>,
+}
+
+/// The north-up nadir view of a posed frame (before the resize to the model's input),
+/// and the plan that made it (its [`GroundView::drone_position`] maps a matched ground
+/// point back to the drone). `camera` is the camera spec (`hfov:…` or `pinhole:…`,
+/// [`CameraModel::parse_spec`]), resolved at the frame's size.
+pub fn rectified(
+    img: &DynamicImage,
+    pose: &GimbalPose,
+    camera: &str,
+    options: RectifyOptions,
+) -> Result<(RgbImage, GroundView), EncoderError> {
+    let rect = |error| EncoderError::Rectify { path: None, error };
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    let camera = CameraModel::parse_spec(camera, w, h).map_err(rect)?;
+    let footprint = options
+        .footprint_m
+        .unwrap_or(w as f64 * pose.agl_m / camera.fx);
+    let out_px = options.out_px.unwrap_or(w.min(h));
+    let view = GroundView::new(&camera, pose, footprint, out_px).map_err(rect)?;
+    let mut out = RgbImage::new(out_px, out_px);
+    view.warp_rgb8(rgb.as_raw(), w, h, &mut out).map_err(rect)?;
+    Ok((out, view))
+}
+
+/// 8-bit RGB of any decoded image, resized to `size`×`size` unless already that size.
+pub fn rgb_resized(img: &DynamicImage, size: u32) -> RgbImage {
+    let rgb = img.to_rgb8();
+    if rgb.dimensions() == (size, size) {
+        return rgb;
+    }
+    resize_bilinear_pil(&rgb, size, size)
+}
+
+/// Fixed-point precision of PIL's 8-bit resampling coefficients.
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// PIL's coefficients for one axis: per output index, the first input index and the
+/// fixed-point weights (`precompute_coeffs` + `normalize_coeffs_8bpc` of Pillow's
+/// Resample.c, bilinear filter, support 1 scaled by the downscale factor).
+fn pil_coeffs(in_size: u32, out_size: u32) -> Vec<(usize, Vec<i32>)> {
+    let scale = in_size as f64 / out_size as f64;
+    let filterscale = scale.max(1.0);
+    let support = filterscale;
+    let ss = 1.0 / filterscale;
+    (0..out_size)
+        .map(|xx| {
+            let center = (xx as f64 + 0.5) * scale;
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(in_size as i64) as usize;
+            let w: Vec<f64> = (xmin..xmax.max(xmin))
+                .map(|x| {
+                    let t = ((x as f64 - center + 0.5) * ss).abs();
+                    if t < 1.0 {
+                        1.0 - t
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let total: f64 = w.iter().sum();
+            let fixed = w
+                .iter()
+                .map(|&k| {
+                    let k = if total != 0.0 { k / total } else { k };
+                    let v = k * (1u32 << PRECISION_BITS) as f64;
+                    (if v < 0.0 { v - 0.5 } else { v + 0.5 }) as i32
+                })
+                .collect();
+            (xmin, fixed)
+        })
+        .collect()
+}
+
+fn clip8(acc: i64) -> u8 {
+    (acc >> PRECISION_BITS).clamp(0, 255) as u8
+}
+
+/// `Image.resize((w, h), Image.Resampling.BILINEAR)` of Pillow, bit for bit: a horizontal
+/// pass into an 8-bit intermediate image, then a vertical pass, both in fixed point. The
+/// training side resizes with PIL, so matching its rounding (not just its filter) keeps
+/// the descriptors within the model card's tolerance.
+pub fn resize_bilinear_pil(src: &RgbImage, w: u32, h: u32) -> RgbImage {
+    let (sw, sh) = src.dimensions();
+    if sw == 0 || sh == 0 || w == 0 || h == 0 {
+        return RgbImage::new(w, h);
+    }
+    let horiz = pil_coeffs(sw, w);
+    let vert = pil_coeffs(sh, h);
+    let half = 1i64 << (PRECISION_BITS - 1);
+    let raw = src.as_raw();
+    // Horizontal pass (only when the width changes), over the rows the vertical pass uses.
+    let (tmp, tw, row0) = if sw != w {
+        let first = vert.first().map_or(0, |v| v.0);
+        let last = vert.last().map_or(0, |v| v.0 + v.1.len());
+        let rows = last - first;
+        let mut out = vec![0u8; rows * w as usize * 3];
+        for y in 0..rows {
+            let line = &raw[(first + y) * sw as usize * 3..(first + y + 1) * sw as usize * 3];
+            for (xx, (xmin, k)) in horiz.iter().enumerate() {
+                for c in 0..3 {
+                    let mut acc = half;
+                    for (i, &kv) in k.iter().enumerate() {
+                        acc += line[(xmin + i) * 3 + c] as i64 * kv as i64;
+                    }
+                    out[(y * w as usize + xx) * 3 + c] = clip8(acc);
+                }
+            }
+        }
+        (out, w as usize, first)
+    } else {
+        (raw.to_vec(), sw as usize, 0)
+    };
+    if sh == h {
+        return RgbImage::from_raw(w, h, tmp).unwrap_or_else(|| RgbImage::new(w, h));
+    }
+    let mut out = vec![0u8; w as usize * h as usize * 3];
+    for (yy, (ymin, k)) in vert.iter().enumerate() {
+        for x in 0..tw {
+            for c in 0..3 {
+                let mut acc = half;
+                for (i, &kv) in k.iter().enumerate() {
+                    acc += tmp[((ymin - row0 + i) * tw + x) * 3 + c] as i64 * kv as i64;
+                }
+                out[(yy * tw + x) * 3 + c] = clip8(acc);
+            }
+        }
+    }
+    RgbImage::from_raw(w, h, out).unwrap_or_else(|| RgbImage::new(w, h))
+}
+
+/// Appends the NCHW `f32` planes (value / 255) of a `size`×`size` RGB image to `out`.
+pub fn push_tensor(rgb: &RgbImage, out: &mut Vec<f32>) {
+    let (w, h) = rgb.dimensions();
+    let plane = (w * h) as usize;
+    let start = out.len();
+    out.resize(start + 3 * plane, 0.0);
+    for (i, p) in rgb.pixels().enumerate() {
+        for c in 0..3 {
+            out[start + c * plane + i] = p.0[c] as f32 / 255.0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn jpeg() -> Vec<u8> {
+        let img = RgbImage::from_fn(32, 32, |x, y| image::Rgb([x as u8 * 8, y as u8 * 8, 128]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        DynamicImage::ImageRgb8(img)
+            .write_to(&mut out, image::ImageFormat::Jpeg)
+            .unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn truncated_jpeg_is_a_bad_image() {
+        let full = jpeg();
+        assert!(decode(&full).is_ok());
+        // Trailing bytes after the EOI are tolerated, as decoders do.
+        assert!(decode(&[full.as_slice(), &[0, 0, 0]].concat()).is_ok());
+        for cut in [full.len() - 2, full.len() * 2 / 3, full.len() / 3, 4] {
+            let e = decode(&full[..cut]).unwrap_err();
+            assert!(
+                matches!(e, EncoderError::BadImage { .. }),
+                "cut {cut}: {e:?}"
+            );
+        }
+    }
+
+    /// Index of the first byte of marker `FF m`.
+    fn marker(bytes: &[u8], m: u8) -> usize {
+        bytes.windows(2).position(|w| w == [0xFF, m]).unwrap()
+    }
+
+    #[test]
+    fn libjpeg_errors_are_bad_images_not_panics() {
+        let full = jpeg();
+        // A frame header announcing 0 × 0 pixels (SOF0 height and width fields).
+        let mut zero = full.clone();
+        let sof = marker(&zero, 0xC0);
+        zero[sof + 5..sof + 9].copy_from_slice(&[0, 0, 0, 0]);
+        // A frame header announcing 65535 × 65535 pixels (over MAX_JPEG_PIXELS).
+        let mut huge = full.clone();
+        huge[sof + 5..sof + 9].copy_from_slice(&[0xFF; 4]);
+        // An unsupported precision (libjpeg fails inside its error handler).
+        let mut precision = full.clone();
+        precision[sof + 4] = 3;
+        // A Huffman table marker cut to nothing.
+        let mut dht = full.clone();
+        let d = marker(&dht, 0xC4);
+        dht[d + 2..d + 4].copy_from_slice(&[0, 1]);
+        for (name, bytes) in [
+            ("zero", zero),
+            ("huge", huge),
+            ("precision", precision),
+            ("dht", dht),
+        ] {
+            match decode(&bytes) {
+                Err(EncoderError::BadImage { message, .. }) => {
+                    assert!(message.starts_with("JPEG: "), "{name}: {message}")
+                }
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn jpeg_pixels_come_from_libjpeg() {
+        // Grey JPEGs decode to RGB with equal channels, the size of the header.
+        let grey = image::GrayImage::from_fn(24, 16, |x, y| image::Luma([(x * 10 + y) as u8]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        DynamicImage::ImageLuma8(grey)
+            .write_to(&mut out, image::ImageFormat::Jpeg)
+            .unwrap();
+        let img = decode(&out.into_inner()).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (24, 16));
+        assert!(img.pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2]));
+    }
+}

@@ -1,0 +1,565 @@
+//! Graph rewrites applied to the model between tract's declutter and its code
+//! generation: what makes the int8 encoder pay off under tract. Each is a rule (a `pub fn`
+//! from a node to a patch) run as one optimizer pass; [`Rewrites`] picks them.
+//!
+//! Exact rewrites (same arithmetic, bit-identical descriptors; only the loops change):
+//! - [`merge_quantized_spatial_axes`]: tract lowers a 1×1 convolution to an `EinSum` over
+//!   `N·C·H·W`, and for float einsums merges the two spatial axes so the matmul runs once
+//!   with `n = H·W`. That merge only handles two-input einsums; a quantized einsum has
+//!   nine inputs (operands, bias, zero points and scales), so the int8 model's pointwise
+//!   convs ran as one small matmul *per image row* (measured: 22.8 ms of matmuls per
+//!   image against 4.9 ms for f32 on the bundled model). The rule reshapes the activation
+//!   `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and splits it back.
+//! - [`depthwise_channels_last`], [`split_slow_reduction`]: layouts tract handles slowly.
+//! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
+//! - [`native_lut`]: the int8 GELU tables on our vectorised [`NativeLut`].
+//!
+//! Not bit-exact (float summation order):
+//! - [`native_depthwise`]: the depthwise 7×7 convs on our vectorised [`NativeDepthwise`].
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+use tract_onnx::tract_core::ops::array::Slice;
+use tract_onnx::tract_core::ops::cnn::{Conv, KernelFormat};
+use tract_onnx::tract_core::ops::einsum::EinSum;
+use tract_onnx::tract_core::ops::math::max;
+use tract_onnx::tract_core::ops::nn::{DataFormat, Reduce, Reducer};
+use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
+
+use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
+use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
+
+use super::depthwise::{Geometry, NativeDepthwise};
+use super::lut::NativeLut;
+use super::quantize::NativeQuantizeI8;
+
+/// Which rewrites run. [`crate::Encoder::load`] uses [`Rewrites::ALL`];
+/// [`Rewrites::NONE`] is stock tract (what the benchmark compares against).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rewrites {
+    /// [`merge_quantized_spatial_axes`]: one matmul over `H·W` per quantized 1×1 conv.
+    pub merge_quantized_spatial_axes: bool,
+    /// [`depthwise_channels_last`]: narrow float depthwise convs run channel-last.
+    pub depthwise_channels_last: bool,
+    /// [`split_slow_reduction`]: the RCA's max pools over a short inner axis.
+    pub split_slow_reductions: bool,
+    /// [`native_depthwise`]: float depthwise convs run on our vectorised kernel
+    /// ([`NativeDepthwise`]); where it fires, [`depthwise_channels_last`] has nothing left.
+    pub native_depthwise: bool,
+    /// [`native_quantize`]: activation quantizers run vectorised ([`NativeQuantizeI8`]).
+    pub native_quantize: bool,
+    /// [`native_lut`]: byte lookup tables (GELU) run vectorised ([`NativeLut`]).
+    pub native_lut: bool,
+}
+
+impl Rewrites {
+    /// Every rewrite (the default).
+    pub const ALL: Rewrites = Rewrites {
+        merge_quantized_spatial_axes: true,
+        depthwise_channels_last: true,
+        split_slow_reductions: true,
+        native_depthwise: true,
+        native_quantize: true,
+        native_lut: true,
+    };
+    /// None: tract's `into_optimized` as is.
+    pub const NONE: Rewrites = Rewrites {
+        merge_quantized_spatial_axes: false,
+        depthwise_channels_last: false,
+        split_slow_reductions: false,
+        native_depthwise: false,
+        native_quantize: false,
+        native_lut: false,
+    };
+}
+
+impl Default for Rewrites {
+    fn default() -> Self {
+        Rewrites::ALL
+    }
+}
+
+/// How many nodes each rewrite changed in one model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Applied {
+    /// Quantized einsums now run over merged spatial axes.
+    pub merged_quantized_einsums: usize,
+    /// Depthwise convs now run channel-last.
+    pub channels_last_depthwise: usize,
+    /// Max reductions split into element-wise maxima.
+    pub split_reductions: usize,
+    /// Depthwise convs now run as [`NativeDepthwise`].
+    pub native_depthwise: usize,
+    /// Quantizers now run as [`NativeQuantizeI8`].
+    pub native_quantize: usize,
+    /// Lookup tables now run as [`NativeLut`].
+    pub native_lut: usize,
+}
+
+/// Declutters `model`, applies the chosen rewrites, then runs tract's code generation:
+/// what `TypedModel::into_optimized` does, with our passes placed just before tract's own
+/// axis merge (before `EinSum` and `Conv` are lowered; a declutter pass would fold the
+/// reshapes back).
+pub fn into_optimized(
+    mut model: TypedModel,
+    rewrites: Rewrites,
+) -> TractResult<(TypedModel, Applied)> {
+    model.declutter()?;
+    let mut codegen = Optimizer::codegen();
+    // tract's codegen passes; ours go in before its axis merge (index 1), except the
+    // last one, which goes after its fusions.
+    const TRACT_PASSES: usize = 6;
+    let mut added = 0;
+    let mut add_at = |on: bool, rule: Rule, last: bool| {
+        let pass = RulePass {
+            rule,
+            applied: Arc::new(AtomicUsize::new(0)),
+        };
+        let applied = pass.applied.clone();
+        if on {
+            // Index 0 is constant propagation; tract's own axis merge follows at 1.
+            let at = if last { TRACT_PASSES + added } else { 1 };
+            codegen.add_pass(at, Box::new(pass));
+            added += 1;
+        }
+        applied
+    };
+    let mut add = |on: bool, rule: Rule| add_at(on, rule, false);
+    let merged = add(
+        rewrites.merge_quantized_spatial_axes,
+        merge_quantized_spatial_axes,
+    );
+    let channels_last = add(rewrites.depthwise_channels_last, depthwise_channels_last);
+    let reductions = add(rewrites.split_slow_reductions, split_slow_reduction);
+    // Added last, so it runs first (index 1) and claims the depthwise convs before
+    // `depthwise_channels_last` sees them.
+    let native = add(rewrites.native_depthwise, native_depthwise);
+    // After tract's fusions, on the quantizers they leave.
+    let quantize = add_at(rewrites.native_quantize, native_quantize, true);
+    let lut = add_at(rewrites.native_lut, native_lut, true);
+    model.optimize_with_session(&mut codegen.session())?;
+    let applied = Applied {
+        merged_quantized_einsums: merged.load(Ordering::Relaxed),
+        channels_last_depthwise: channels_last.load(Ordering::Relaxed),
+        split_reductions: reductions.load(Ordering::Relaxed),
+        native_depthwise: native.load(Ordering::Relaxed),
+        native_quantize: quantize.load(Ordering::Relaxed),
+        native_lut: lut.load(Ordering::Relaxed),
+    };
+    Ok((model, applied))
+}
+
+/// One rewrite: the patch for one node, or `None` to leave the node as it is.
+type Rule = fn(&TypedModel, &TypedNode) -> TractResult<Option<TypedModelPatch>>;
+
+/// A [`Rule`] as an optimizer pass: patches the first node (in evaluation order) the
+/// rule takes, counting the patches. Each rule's patch comes from [`patch_once`], so a
+/// later declutter that undoes it cannot make the optimizer loop.
+#[derive(Clone, Debug)]
+struct RulePass {
+    rule: Rule,
+    applied: Arc<AtomicUsize>,
+}
+
+impl TypedPass for RulePass {
+    fn reset(&mut self) -> TractResult<()> {
+        Ok(())
+    }
+
+    fn next(
+        &mut self,
+        _session: &mut OptimizerSession,
+        model: &TypedModel,
+    ) -> TractResult<Option<TypedModelPatch>> {
+        for id in model.eval_order()? {
+            if let Some(patch) = (self.rule)(model, model.node(id))? {
+                self.applied.fetch_add(1, Ordering::Relaxed);
+                return Ok(Some(patch));
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// An empty patch named for the rule and the node, marked so the optimizer applies it at
+/// most once: a later declutter may fold our reshapes and transposes back.
+fn patch_once(rule: &str, node: &str) -> TypedModelPatch {
+    let name = format!("{rule} {node}");
+    let mut patch = TypedModelPatch::new(name.clone());
+    patch.dont_apply_twice = Some(name);
+    patch
+}
+
+/// A once-only patch ([`patch_once`]) putting `op` in place of `node`, on its first
+/// input; `None` (the node stays) unless `op` computes the node's very output fact
+/// (datum type and shape) from that input.
+fn replace_unary<O: TypedOp>(
+    rule: &str,
+    model: &TypedModel,
+    node: &TypedNode,
+    op: O,
+) -> TractResult<Option<TypedModelPatch>> {
+    let input_fact = model.outlet_fact(node.inputs[0])?;
+    let output_fact = model.outlet_fact(OutletId::new(node.id, 0))?;
+    match op.output_facts(&[input_fact]) {
+        Ok(facts)
+            if facts[0].datum_type == output_fact.datum_type
+                && facts[0].shape == output_fact.shape => {}
+        _ => return Ok(None),
+    }
+    let mut patch = patch_once(rule, &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// `node`'s conv when it is a float depthwise convolution (one filter per channel,
+/// kernel and bias as inputs) over a rank-4 f32 map: what both depthwise rules rewrite.
+fn float_depthwise<'a>(model: &TypedModel, node: &'a TypedNode) -> TractResult<Option<&'a Conv>> {
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let c = conv.input_channels();
+    let depthwise = conv.group > 1 && conv.group == c && conv.output_channels() == c;
+    Ok((depthwise
+        && conv.q_params.is_none()
+        && node.inputs.len() == 3
+        && fact.datum_type == f32::datum_type()
+        && fact.rank() == 4)
+        .then_some(conv))
+}
+
+/// The rule of the module docs: a quantized einsum over merged spatial axes.
+pub fn merge_quantized_spatial_axes(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(op) = node.op_as::<EinSum>() else {
+        return Ok(None);
+    };
+    match merge_plan(model, node, op)? {
+        Some(plan) => plan.patch(model, node, op).map(Some),
+        None => Ok(None),
+    }
+}
+
+/// Which axes of which operand to merge.
+struct MergePlan {
+    /// The operand (0 or 1) whose consecutive axes are merged.
+    slot: usize,
+    /// Their labels, in order; the first one stays and carries the product.
+    group: Vec<char>,
+}
+
+/// A plan when `node` is a quantized einsum (9 inputs) with two or more non-unit axes
+/// that appear, consecutive and in the same order, in one operand and in the output
+/// only (spatial axes of a pointwise conv).
+fn merge_plan(model: &TypedModel, node: &TypedNode, op: &EinSum) -> TractResult<Option<MergePlan>> {
+    if op.q_params.is_none() || node.inputs.len() != 9 || op.axes.output_count() != 1 {
+        return Ok(None);
+    }
+    for slot in 0..2 {
+        let fact = model.outlet_fact(node.inputs[slot])?;
+        if fact.is_exotic() || fact.rank() != op.axes.rank(InOut::In(slot)) {
+            continue;
+        }
+        let order: Vec<&Axis> = op.axes.axes(InOut::In(slot)).collect();
+        // An axis of this operand only, and of the output, touching no other input.
+        let free = |a: &Axis| {
+            a.inputs[slot].len() == 1
+                && a.outputs[0].len() == 1
+                && (0..node.inputs.len()).all(|i| i == slot || a.inputs[i].is_empty())
+        };
+        let mut i = 0;
+        while i < order.len() {
+            let mut j = i;
+            while j < order.len()
+                && free(order[j])
+                && (j == i || order[j].outputs[0][0] == order[j - 1].outputs[0][0] + 1)
+            {
+                j += 1;
+            }
+            if j - i >= 2 {
+                let non_unit = (i..j).filter(|&p| !fact.shape[p].is_one()).count();
+                if non_unit >= 2 {
+                    let group = order[i..j].iter().map(|a| a.repr).collect();
+                    return Ok(Some(MergePlan { slot, group }));
+                }
+            }
+            i = j.max(i + 1);
+        }
+    }
+    Ok(None)
+}
+
+impl MergePlan {
+    fn patch(
+        &self,
+        model: &TypedModel,
+        node: &TypedNode,
+        op: &EinSum,
+    ) -> TractResult<TypedModelPatch> {
+        let name = &node.name;
+        let in_fact = model.outlet_fact(node.inputs[self.slot])?;
+        let out_fact = model.outlet_fact(OutletId::new(node.id, 0))?;
+        let in_at = op.axes.axis(self.group[0])?.inputs[self.slot][0];
+        let out_at = op.axes.axis(self.group[0])?.outputs[0][0];
+        let n = self.group.len();
+        let in_dims: TVec<TDim> = in_fact.shape.iter().skip(in_at).take(n).cloned().collect();
+        let out_dims: TVec<TDim> = out_fact
+            .shape
+            .iter()
+            .skip(out_at)
+            .take(n)
+            .cloned()
+            .collect();
+        let merged: TDim = in_dims.iter().product();
+
+        let mut patch = patch_once("merge-quantized-spatial-axes", name);
+        let mut taps = patch.taps(model, &node.inputs)?;
+        taps[self.slot] = patch.wire_node(
+            format!("{name}.merge_spatial"),
+            AxisOp::Reshape(in_at, in_dims, tvec![merged.clone()]),
+            &[taps[self.slot]],
+        )?[0];
+        let mut axes = op.axes.clone();
+        for &label in &self.group[1..] {
+            axes = axes.remove_axis(label)?;
+        }
+        let merged_op = EinSum {
+            axes,
+            operating_dt: op.operating_dt,
+            q_params: op.q_params,
+        };
+        let wire = patch.wire_node(name, merged_op, &taps)?[0];
+        let wire = patch.wire_node(
+            format!("{name}.split_spatial"),
+            AxisOp::Reshape(out_at, tvec![merged], out_dims),
+            &[wire],
+        )?[0];
+        patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+        Ok(patch)
+    }
+}
+
+/// Runs the float depthwise convolutions that tract left channel-first (`N×C×H×W`)
+/// channel-last instead: transpose in, an `NHWC` conv, transpose back.
+///
+/// tract's declutter moves the float model's ConvNeXt blocks to channel-last, where its
+/// depthwise kernel vectorises over channels. In the int8 model the quantized ops around
+/// each depthwise conv keep it channel-first, where the 7×7 taps over a 10×10 or 5×5 map
+/// are mostly padding: measured 0.58 ms against 0.22 ms channel-last for 160×10×10. The
+/// two transposes cost a copy of the activation each (64 KB there).
+///
+/// Only small, narrow maps are moved ([`channels_last_pays`]). Measured per element
+/// (7×7 taps), tract's channel-last kernel costs 12–17 ns whatever the map, its
+/// channel-first one 5 ns at W = 64, 8 at 32–40, 15 at 16, 20 at 20, 33–44 at 5–10: on
+/// ConvNeXt-T at 256² moving the 64×64×96 stage made it 3× slower (6.7 against 2.1 ms).
+pub fn depthwise_channels_last(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(conv) = float_depthwise(model, node)? else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    if conv.pool_spec.data_format != DataFormat::NCHW || !channels_last_pays(&fact.shape) {
+        return Ok(None);
+    }
+    let name = &node.name;
+    let mut patch = patch_once("depthwise-channels-last", name);
+    let mut taps = patch.taps(model, &node.inputs)?;
+    taps[0] = patch.wire_node(
+        format!("{name}.to_channels_last"),
+        AxisOp::Move(1, 3),
+        &[taps[0]],
+    )?[0];
+    let mut nhwc = conv.clone();
+    nhwc.pool_spec.data_format = DataFormat::NHWC;
+    let wire = patch.wire_node(name, nhwc, &taps)?[0];
+    let wire = patch.wire_node(
+        format!("{name}.to_channels_first"),
+        AxisOp::Move(3, 1),
+        &[wire],
+    )?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Whether an `N×C×H×W` depthwise conv is worth running channel-last: rows of at most 20
+/// and at most 64 Ki elements per image (so the two transposes stay cheap; at 16×16×384
+/// the kernels are even and the transposes would cost more than they save).
+pub fn channels_last_pays(shape: &ShapeFact) -> bool {
+    let dims: Vec<Option<usize>> = shape.iter().map(|d| d.to_usize().ok()).collect();
+    match dims.as_slice() {
+        [_, Some(c), Some(h), Some(w)] => *w <= 20 && c * h * w <= 65_536,
+        _ => false,
+    }
+}
+
+/// The longest axis a max is split along ([`split_slow_reduction`]).
+pub const SHORT_AXIS: usize = 16;
+
+/// Replaces a float max over one short inner axis (at most [`SHORT_AXIS`] long), which
+/// tract runs on a slow generic path, by a chain of element-wise maxima of its slices
+/// (exact). Measured on the RCA branches' spatial pools over 1×5×5×320: 0.42 ms each,
+/// against 0.009 ms for tract's mean over the same axis.
+///
+/// (Splitting the multi-axis means the same way into one-axis means loops: tract's
+/// declutter fuses consecutive reductions back.)
+pub fn split_slow_reduction(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(reduce) = node.op_as::<Reduce>() else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let (Reducer::Max, &[axis]) = (&reduce.reducer, reduce.axes.as_slice()) else {
+        return Ok(None);
+    };
+    let len = fact.shape[axis].to_usize().unwrap_or(0);
+    // The last axis is contiguous: tract's own loop is fine there.
+    if fact.datum_type != f32::datum_type()
+        || node.inputs.len() != 1
+        || !(2..=SHORT_AXIS).contains(&len)
+        || axis + 1 == fact.rank()
+    {
+        return Ok(None);
+    }
+    let name = &node.name;
+    let mut patch = patch_once("split-slow-reduction", name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let slice = |patch: &mut TypedModelPatch, i: usize| {
+        patch.wire_node(
+            format!("{name}.slice{i}"),
+            Slice::new(axis, i, i + 1),
+            &[input],
+        )
+    };
+    let mut wire = slice(&mut patch, 0)?[0];
+    for i in 1..len {
+        let next = slice(&mut patch, i)?[0];
+        wire = patch.wire_node(format!("{name}.max{i}"), max(), &[wire, next])?[0];
+    }
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Replaces a float depthwise convolution (stride 1, no dilation, constant weights and
+/// bias, `NCHW` or `NHWC`) by [`NativeDepthwise`], in the layout it has.
+pub fn native_depthwise(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(conv) = float_depthwise(model, node)? else {
+        return Ok(None);
+    };
+    let c = conv.input_channels();
+    let spec = &conv.pool_spec;
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let channels_last = match spec.data_format {
+        DataFormat::NCHW => false,
+        DataFormat::NHWC => true,
+        _ => return Ok(None),
+    };
+    let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
+    if spec.kernel_shape.len() != 2 || !ones(&spec.strides) || !ones(&spec.dilations) {
+        return Ok(None);
+    }
+    let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
+    let (h, w, c_in) = match (channels_last, &dims[1..]) {
+        (false, &[Some(c), Some(h), Some(w)]) | (true, &[Some(h), Some(w), Some(c)]) => (h, w, c),
+        _ => return Ok(None),
+    };
+    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+    let (Some(kernel), Some(bias)) = (konst(1)?, konst(2)?) else {
+        return Ok(None);
+    };
+    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
+    if c_in != c
+        || kernel.datum_type() != f32::datum_type()
+        || kernel.len() != c * kh * kw
+        || bias.datum_type() != f32::datum_type()
+        || !(bias.len() == c || bias.len() == 1)
+    {
+        return Ok(None);
+    }
+    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[1, 1]);
+    let Some(geometry) = Geometry::new(
+        c,
+        h,
+        w,
+        (kh, kw),
+        (pads[0].pad_before, pads[0].pad_after),
+        (pads[1].pad_before, pads[1].pad_after),
+    ) else {
+        return Ok(None);
+    };
+    let kernel = kernel.try_as_plain_ram()?.as_slice::<f32>()?;
+    let weights = match conv.kernel_fmt {
+        // [kh, kw, 1, C]: tap-major already.
+        KernelFormat::HWIO => kernel.to_vec(),
+        // [C, 1, kh, kw] and [C, kh, kw, 1]: channel-major.
+        KernelFormat::OIHW | KernelFormat::OHWI => {
+            let taps = kh * kw;
+            (0..taps * c)
+                .map(|i| kernel[(i % c) * taps + i / c])
+                .collect()
+        }
+    };
+    let bias = bias.try_as_plain_ram()?.as_slice::<f32>()?;
+    let bias = if bias.len() == c {
+        bias.to_vec()
+    } else {
+        vec![bias[0]; c]
+    };
+    let op = NativeDepthwise::new(geometry, channels_last, weights, bias)?;
+    replace_unary("native-depthwise", model, node, op)
+}
+
+/// Replaces tract's element-wise `QuantizeLinearI8` (f32 in) by [`NativeQuantizeI8`]:
+/// the same integers, vectorised.
+pub fn native_quantize(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(q) = node
+        .op_as::<ElementWiseOp>()
+        .and_then(|op| op.0.downcast_ref::<QuantizeLinearI8>())
+    else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    if node.inputs.len() != 1 || fact.datum_type != f32::datum_type() || fact.is_exotic() {
+        return Ok(None);
+    }
+    let op = NativeQuantizeI8 {
+        scale: q.scale,
+        zero_point: q.zero_point,
+    };
+    // Only where tract's output is a plain i8 too (no attached quantization parameters).
+    replace_unary("native-quantize", model, node, op)
+}
+
+/// Replaces tract's element-wise `LookupTable` (a 256-byte table over i8 or u8) by
+/// [`NativeLut`]: the same bytes, 64 at a time.
+pub fn native_lut(model: &TypedModel, node: &TypedNode) -> TractResult<Option<TypedModelPatch>> {
+    let Some(lut) = node
+        .op_as::<ElementWiseOp>()
+        .and_then(|op| op.0.downcast_ref::<LookupTable>())
+    else {
+        return Ok(None);
+    };
+    let Ok(table) = <[u8; 256]>::try_from(lut.table.table()) else {
+        return Ok(None);
+    };
+    if node.inputs.len() != 1 || model.outlet_fact(node.inputs[0])?.is_exotic() {
+        return Ok(None);
+    }
+    replace_unary("native-lut", model, node, NativeLut { table })
+}
