@@ -14,7 +14,45 @@ use ceusp_encoder::{kernel_isa, Encoder, InputContract};
 use sha2::{Digest, Sha256};
 
 /// (kernel ISA, model, case, SHA-256 of the descriptor's little-endian f32 bits).
-const RECORDED: &[(&str, &str, &str, &str)] = &[];
+/// Recorded on an AVX-512 host before the workspace split (commit 5400f78).
+const RECORDED: &[(&str, &str, &str, &str)] = &[
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "f32",
+        "drone_H80",
+        "98bb7e1fdcf7b8b6fc7ca62bd6db6e040b27147b16da7ea4160c8c15de20a587",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "f32",
+        "sat_H80",
+        "5131b0120f7da01b3557d743f65eed45f08474c0e1076d07a0c274c284c5b00e",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "f32",
+        "drone_H80_posed",
+        "ed85656a97485d83073755e7ae5ff3a605a65c8733a855d9b8bd6580b5eb5922",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "int8",
+        "drone_H80",
+        "89340d2acfb9f80376da21eebf7db69ee1404d70457ac1fa4bb48b4953759d22",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "int8",
+        "sat_H80",
+        "cc43269d0b956ed0931e9c71dea405a9ee41de4cc5408ffb66d6a0b666dc0c51",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "int8",
+        "drone_H80_posed",
+        "5e1eaaf6b004879435426e646c2142ee708a27e797c66e46e730a5fb9779cb57",
+    ),
+];
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
