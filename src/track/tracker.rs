@@ -7,7 +7,7 @@ use super::{
     pos, Decision, Estimate, Odometry, Rejection, TrackError, TrackOutput, TrackState,
     TrackerConfig, INIT_CAPACITY, MAX_ODOMETRY_MPS,
 };
-use crate::geo::{haversine_m, GeoPoint, LocalFrame, LocalPoint};
+use crate::geo::{haversine_m, GeoPoint, LocalFrame};
 use crate::localize::Fix;
 use crate::search::GeoWindow;
 
@@ -163,7 +163,7 @@ impl Tracker {
         let finite = |f: &Fix| {
             f.score.is_finite()
                 && f.confidence.is_finite()
-                && full_scan_best.map_or(true, f32::is_finite)
+                && full_scan_best.is_none_or(f32::is_finite)
         };
         let decision = match fix {
             None => Decision::NoFix,
@@ -226,7 +226,7 @@ impl Tracker {
         // look-alikes could agree; a stale chain restarts instead.
         let fresh = self.chain[..self.chain_len]
             .last()
-            .map_or(true, |k| t_s - k.t_s <= c.init_max_gap_s);
+            .is_none_or(|k| t_s - k.t_s <= c.init_max_gap_s);
         let consistent = fresh
             && self.chain[..self.chain_len].iter().all(|k| {
                 haversine_m(k.position, fix.position)
@@ -310,6 +310,7 @@ mod tests {
     extern crate std;
     use super::super::test_rng::Rng;
     use super::*;
+    use crate::geo::LocalPoint;
     use std::{println, vec::Vec};
 
     fn frame() -> LocalFrame {

@@ -291,7 +291,7 @@ pub fn plan_locations(spec: &DatasetSpec) -> Result<Vec<Location>, SimError> {
         for k in 0..count {
             let (line_in, i) = (k / per_line, k % per_line);
             let line = first_line + line_in;
-            let along = if line % 2 == 0 { i } else { per_line - 1 - i };
+            let along = if line.is_multiple_of(2) { i } else { per_line - 1 - i };
             let index = out.len();
             out.push(Location {
                 index,
@@ -300,7 +300,7 @@ pub fn plan_locations(spec: &DatasetSpec) -> Result<Vec<Location>, SimError> {
                 line,
                 x: x_start + line_in as f64 * spacing,
                 y: y0 + along as f64 * spacing,
-                heading_deg: if line % 2 == 0 { 0.0 } else { 180.0 },
+                heading_deg: if line.is_multiple_of(2) { 0.0 } else { 180.0 },
             });
         }
     };
