@@ -31,17 +31,34 @@ step "cargo fmt --check"
 cargo fmt --all -- --check
 (cd firmware-example && cargo fmt -- --check)
 
-step "clippy: host, all features"
-cargo clippy --workspace --all-targets --all-features -- -D warnings
+# Every release step below selects packages whose dependency graph includes ceusp-cli (the
+# workspace, the default members, host-tests), so they resolve the same features and share
+# one build of tract per profile (release; debug for the debug tests).
+step "clippy: host, the whole workspace"
+cargo clippy --workspace --all-targets -- -D warnings
 step "clippy: $THUMB, no default features (no allocator), with and without defmt"
 cargo clippy -p ceusp-edge --lib --no-default-features --target "$THUMB" -- -D warnings
 cargo clippy -p ceusp-edge --lib --no-default-features --features defmt --target "$THUMB" -- -D warnings
 
-step "rustdoc: the crate's docs build without warnings (broken links fail)"
-RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p ceusp-edge --all-features
+step "rustdoc: the crates' docs build without warnings (broken links fail)"
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --workspace
 
 step "build: the no_std core for $THUMB"
 cargo build -p ceusp-edge --lib --release --no-default-features --target "$THUMB"
+
+# The core's rust-version (the root package's), installed with rustup if missing; its own
+# target directory, so the stable builds stay fresh. ceusp-sim claims the same version.
+MSRV="$(sed -n 's/^rust-version = "\(.*\)"/\1/p' Cargo.toml | head -n 1)"
+step "msrv: the core with Rust $MSRV for $THUMB (no default features, and defmt) and the host; ceusp-sim checked"
+rustup run "$MSRV" rustc --version >/dev/null 2>&1 ||
+  rustup toolchain install "$MSRV" --profile minimal --target "$THUMB"
+rustup target list --installed --toolchain "$MSRV" | grep -qx "$THUMB" ||
+  rustup target add --toolchain "$MSRV" "$THUMB"
+MSRV_DIR="$CARGO_TARGET_DIR/msrv"
+CARGO_TARGET_DIR="$MSRV_DIR" cargo +"$MSRV" build -p ceusp-edge --lib --release --no-default-features --target "$THUMB"
+CARGO_TARGET_DIR="$MSRV_DIR" cargo +"$MSRV" build -p ceusp-edge --lib --release --no-default-features --features defmt --target "$THUMB"
+CARGO_TARGET_DIR="$MSRV_DIR" cargo +"$MSRV" build -p ceusp-edge --lib --release
+CARGO_TARGET_DIR="$MSRV_DIR" cargo +"$MSRV" check -p ceusp-sim --lib
 
 step "models: the pinned Python toolchain (venv under ~/.cache) and its pytest suite"
 bash models/setup.sh
@@ -63,11 +80,11 @@ export CEUSP_FIRMWARE_ELF="$FW_OUT/firmware.elf" CEUSP_FIRMWARE_ELF_CORRUPT="$FW
 export CEUSP_TABLE="$FW_OUT/table.bin" CEUSP_FW_REPORT="$FW_OUT/report.json"
 
 step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (release: the property tests quantize 2560-d galleries)"
-cargo test --workspace --release --all-features
+cargo test --workspace --release
 
 step "tests in debug (overflow checks on): the core's unit tests and the bad-input suites"
-# Same feature set as host-tests' dependency, so both share one debug build of the deps.
-cargo test -p ceusp-edge --lib --features sim,tract,eval
+# The core alone builds no tract; host-tests' graph includes ceusp-cli (one debug tract).
+cargo test -p ceusp-edge --lib
 cargo test -p host-tests --test robustness --test table_format
 
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
