@@ -355,6 +355,3 @@ impl From<GeoError> for TableError {
         TableError::Geo(e)
     }
 }
-
-#[cfg(all(test, feature = "std"))]
-mod pca_tests;

@@ -291,7 +291,11 @@ pub fn plan_locations(spec: &DatasetSpec) -> Result<Vec<Location>, SimError> {
         for k in 0..count {
             let (line_in, i) = (k / per_line, k % per_line);
             let line = first_line + line_in;
-            let along = if line.is_multiple_of(2) { i } else { per_line - 1 - i };
+            let along = if line.is_multiple_of(2) {
+                i
+            } else {
+                per_line - 1 - i
+            };
             let index = out.len();
             out.push(Location {
                 index,

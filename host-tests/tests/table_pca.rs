@@ -1,15 +1,16 @@
-//! Codec 2 (PcaInt8): fit, build, parse, search, and every class of corrupt parameters.
+//! Codec 2 (PcaInt8) through the public API: fit, build, parse, search, and every class of
+//! corrupt parameters.
 
 use std::time::Instant;
 use std::vec::Vec;
 
-use super::{
+use ceusp_edge::descriptor::{cosine, DescriptorError, Query, QueryCode};
+use ceusp_edge::geo::GeoPoint;
+use ceusp_edge::search::{prepare_query, top_k, QueryBuf, SearchError, TopK};
+use ceusp_edge::table::{
     format, Codec, Field, Gallery, PcaParams, Projection, RamTable, TableBuilder, TableError,
     TableMeta, TableView,
 };
-use crate::descriptor::{cosine, DescriptorError, Query, QueryCode};
-use crate::geo::GeoPoint;
-use crate::search::{prepare_query, top_k, QueryBuf, SearchError, TopK};
 
 struct Rng(u64);
 impl Rng {
@@ -142,7 +143,7 @@ fn round_trip_build_parse_search() {
 #[test]
 fn ceusp_sized_tile_is_80_bytes_with_64_byte_code() {
     // 2560 → 64: a 64-byte code, an 80-byte record, 8·64 + 64·2560 bytes of parameters.
-    let (d, k) = (crate::descriptor::CEUSP_DIM, 64);
+    let (d, k) = (ceusp_edge::descriptor::CEUSP_DIM, 64);
     let mut rng = Rng(3);
     let weights: Vec<i8> = (0..k * d)
         .map(|_| (rng.gauss() * 40.0).clamp(-127.0, 127.0) as i8)
@@ -315,7 +316,10 @@ fn corrupt_params_are_typed_errors() {
         let row = ((at - p0) / 4 % k) as u32;
         let err = TableView::parse(&reseal(b)).unwrap_err();
         assert_eq!(err, TableError::BadCodecParam { row });
-        assert_eq!(crate::Error::kind(&err), crate::ErrorKind::Corrupt);
+        assert_eq!(
+            ceusp_edge::Error::kind(&err),
+            ceusp_edge::ErrorKind::Corrupt
+        );
     }
     // Negative zero is a valid (zero) scale.
     let mut b = image.clone();
@@ -492,10 +496,16 @@ fn projection_and_query_errors() {
             found: 9
         }
     );
-    assert_eq!(crate::Error::kind(&err), crate::ErrorKind::Capacity);
+    assert_eq!(
+        ceusp_edge::Error::kind(&err),
+        ceusp_edge::ErrorKind::Capacity
+    );
     let err = prepare_query(&view, &nan, &mut work, &mut codes).unwrap_err();
     assert_eq!(err, SearchError::Descriptor(DescriptorError::NonFinite));
-    assert_eq!(crate::Error::kind(&err), crate::ErrorKind::InvalidInput);
+    assert_eq!(
+        ceusp_edge::Error::kind(&err),
+        ceusp_edge::ErrorKind::InvalidInput
+    );
     // A longer work buffer is fine.
     let mut long = vec![0.0f32; 64];
     prepare_query(&view, &data[0], &mut long, &mut codes).unwrap();
@@ -527,11 +537,9 @@ fn int8_prepare_query_matches_quantize() {
 /// Codec 1 bytes are unchanged: the Python-written fixture still comes out of the writer.
 #[test]
 fn int8_fixture_is_still_written_byte_for_byte() {
-    const EXAMPLE: &[u8] = include_bytes!("../../host-tests/fixtures/table_v1_example.bin");
-    let json: serde_json::Value = serde_json::from_str(include_str!(
-        "../../host-tests/fixtures/table_v1_example.json"
-    ))
-    .unwrap();
+    const EXAMPLE: &[u8] = include_bytes!("../fixtures/table_v1_example.bin");
+    let json: serde_json::Value =
+        serde_json::from_str(include_str!("../fixtures/table_v1_example.json")).unwrap();
     let view = TableView::parse(EXAMPLE).unwrap();
     assert!(view.projection().is_none() && view.codec_params().is_empty());
     let mut ram: RamTable<4, 6> = RamTable::new(*view.meta());
@@ -598,11 +606,11 @@ mod prop {
     }
 }
 
-/// `cargo test --lib --features std --release fit_time -- --ignored --nocapture`
+/// `cargo test --release -p host-tests --test table_pca fit_time -- --ignored --nocapture`
 #[test]
 #[ignore]
 fn fit_time_ceusp_8192x2560_to_64() {
-    let (n, d) = (8192, crate::descriptor::CEUSP_DIM);
+    let (n, d) = (8192, ceusp_edge::descriptor::CEUSP_DIM);
     let mut rng = Rng(2560);
     // Five normalised 512-d heads around a shared mean, with some low-rank structure.
     let basis: Vec<Vec<f32>> = (0..48)
@@ -620,7 +628,7 @@ fn fit_time_ceusp_8192x2560_to_64() {
                 })
                 .collect();
             for head in v.chunks_exact_mut(512) {
-                crate::descriptor::l2_normalize(head).unwrap();
+                ceusp_edge::descriptor::l2_normalize(head).unwrap();
             }
             v
         })
@@ -658,11 +666,9 @@ fn fit_time_ceusp_8192x2560_to_64() {
 /// ours agree byte for byte on a codec-2 table made from raw descriptors.
 #[test]
 fn pca_fixture_is_written_byte_for_byte() {
-    const EXAMPLE: &[u8] = include_bytes!("../../host-tests/fixtures/table_v1_pca_example.bin");
-    let json: serde_json::Value = serde_json::from_str(include_str!(
-        "../../host-tests/fixtures/table_v1_pca_example.json"
-    ))
-    .unwrap();
+    const EXAMPLE: &[u8] = include_bytes!("../fixtures/table_v1_pca_example.bin");
+    let json: serde_json::Value =
+        serde_json::from_str(include_str!("../fixtures/table_v1_pca_example.json")).unwrap();
     let u = |v: &serde_json::Value| v.as_i64().unwrap();
     let bits = |v: &serde_json::Value| -> Vec<f32> {
         v.as_array()
@@ -745,7 +751,7 @@ fn whitening_equalises_component_variance() {
     }
     assert_eq!(
         p.whitened(&data, -1.0).unwrap_err(),
-        TableError::BadField(crate::table::Field::CodecParams)
+        TableError::BadField(ceusp_edge::table::Field::CodecParams)
     );
     assert_eq!(
         p.whitened(&data[..1], 0.5).unwrap_err(),
