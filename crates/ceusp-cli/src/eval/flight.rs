@@ -239,9 +239,7 @@ pub fn fly(
         )));
     }
     let table = TableView::parse(table_image)?;
-    let mut tracker =
-        Tracker::new(opts.tracker).map_err(|e| EvalError::BadInput(format!("tracker: {e}")))?;
-    let bad = |e: &dyn std::fmt::Display| EvalError::BadInput(e.to_string());
+    let mut tracker = Tracker::new(opts.tracker)?;
     let mut out = Vec::with_capacity(frames.len());
     let Some(first) = frames.first() else {
         return Ok(out);
@@ -262,24 +260,22 @@ pub fn fly(
                 sigma_mps: sigma,
             })
         });
-        let q = QueryBuf::prepare(&table, d).map_err(|e| bad(&e))?;
-        let full: TopK<TOP_K> = top_k(&table, &q.as_query(), None).map_err(|e| bad(&e))?;
+        let q = QueryBuf::prepare(&table, d)?;
+        let full: TopK<TOP_K> = top_k(&table, &q.as_query(), None)?;
         let raw = opts.localizer.fix(&full).ok();
-        tracker.predict(f.time_s, odometry).map_err(|e| bad(&e))?;
+        tracker.predict(f.time_s, odometry)?;
         let window = tracker.search_window();
         let windowed = match window {
             None => raw,
             Some(w) => {
-                let top: TopK<TOP_K> =
-                    top_k(&table, &q.as_query(), Some(&w)).map_err(|e| bad(&e))?;
+                let top: TopK<TOP_K> = top_k(&table, &q.as_query(), Some(&w))?;
                 opts.localizer.fix(&top).ok()
             }
         };
         let t = match (window, full.first()) {
             (Some(_), Some(best)) => tracker.update_windowed(windowed.as_ref(), best.score),
             _ => tracker.update(windowed.as_ref()),
-        }
-        .map_err(|e| bad(&e))?;
+        }?;
         out.push(FrameResult {
             index: f.index,
             time_s: f.time_s,
@@ -330,7 +326,7 @@ pub fn calibrate(
             })
         }),
     )
-    .map_err(|e| EvalError::BadInput(format!("calibration: {e}")))
+    .map_err(EvalError::Calibration)
 }
 
 /// Error statistics in metres (radial error from the truth). CEP50/CEP95 are the radii
@@ -486,6 +482,62 @@ pub fn parse_range(s: &str) -> Result<Range<usize>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 4-d int8 table of two tiles.
+    fn tiny_table() -> Vec<u8> {
+        use ceusp_edge::table::{TableBuilder, TableMeta};
+        let at = |lat| GeoPoint::from_degrees(lat, 120.0).unwrap();
+        let mut b = TableBuilder::new(TableMeta::new(at(30.0)), 4);
+        b.push(1, at(30.0), &[1.0, 0.0, 0.0, 0.0]).unwrap();
+        b.push(2, at(30.001), &[0.0, 1.0, 0.0, 0.0]).unwrap();
+        b.build().unwrap()
+    }
+
+    fn frame_at(time_s: f64) -> FlightFrame {
+        FlightFrame {
+            index: 0,
+            time_s,
+            truth: GeoPoint::from_degrees(30.0, 120.0).unwrap(),
+            path: PathBuf::from("frame.jpg"),
+        }
+    }
+
+    #[test]
+    fn tracker_and_search_errors_keep_their_type_kind_and_source() {
+        use ceusp_edge::track::TrackError;
+        use ceusp_edge::{Error, ErrorKind};
+        let bad = TrackerConfig {
+            init_fixes: 0,
+            ..TrackerConfig::default()
+        };
+        let opts = FlyOptions {
+            tracker: bad,
+            ..FlyOptions::default()
+        };
+        let (table, frames, descriptors) = (tiny_table(), [frame_at(0.0)], [vec![1.0f32; 4]]);
+        let e = fly(&table, &frames, &descriptors, &opts).unwrap_err();
+        assert!(
+            matches!(e, EvalError::Track(TrackError::BadParameter)),
+            "{e:?}"
+        );
+        assert_eq!(e.kind(), ErrorKind::InvalidInput);
+        let source = std::error::Error::source(&e).expect("the tracker's error is the source");
+        assert_eq!(
+            source.downcast_ref::<TrackError>(),
+            Some(&TrackError::BadParameter)
+        );
+        assert_eq!(
+            e.to_string(),
+            format!("tracker: {}", TrackError::BadParameter)
+        );
+        // A descriptor of the wrong length: the search core's typed error.
+        let wrong = [vec![1.0f32; 3]];
+        let e = fly(&table, &frames, &wrong, &FlyOptions::default()).unwrap_err();
+        assert!(matches!(e, EvalError::Search(_)), "{e:?}");
+        assert!(std::error::Error::source(&e).is_some());
+        // The core's kind, not the flattened InvalidInput of a string.
+        assert_eq!(e.kind(), ErrorKind::DimensionMismatch);
+    }
 
     #[test]
     fn ranges_parse_or_say_why() {

@@ -34,7 +34,9 @@ pub use split::{centre, Item, Split};
 use ceusp_edge::descriptor::{dot_i8, quantize_into};
 use ceusp_edge::geo::haversine_m;
 use ceusp_edge::metrics::{Evaluator, MA_THRESHOLDS_M, SDM_KS};
+use ceusp_edge::search::SearchError;
 use ceusp_edge::table::{Codec, Gallery, TableBuilder, TableError, TableMeta, TableView};
+use ceusp_edge::track::TrackError;
 use ceusp_edge::ErrorKind;
 use ceusp_encoder::{preprocess, Encoder, EncoderError};
 use ceusp_sim::dataset::DatasetError;
@@ -71,6 +73,12 @@ pub enum EvalError {
     Table(TableError),
     /// A frame has no row in the pose file.
     MissingPose(PathBuf),
+    /// A query could not be prepared or searched (its length or the table's codec).
+    Search(SearchError),
+    /// The tracker refused its configuration or a frame's input.
+    Track(TrackError),
+    /// The confidence calibration could not be fitted.
+    Calibration(TrackError),
     /// Anything else about the inputs.
     BadInput(String),
 }
@@ -88,6 +96,9 @@ impl fmt::Display for EvalError {
             EvalError::Encoder(e) => write!(f, "encoder: {e}"),
             EvalError::Table(e) => write!(f, "table: {e}"),
             EvalError::MissingPose(p) => write!(f, "{}: no row in the pose file", p.display()),
+            EvalError::Search(e) => write!(f, "query: {e}"),
+            EvalError::Track(e) => write!(f, "tracker: {e}"),
+            EvalError::Calibration(e) => write!(f, "calibration: {e}"),
             EvalError::BadInput(m) => f.write_str(m),
         }
     }
@@ -100,6 +111,8 @@ impl std::error::Error for EvalError {
             EvalError::Io { source, .. } => Some(source),
             EvalError::Encoder(e) => Some(e),
             EvalError::Table(e) => Some(e),
+            EvalError::Search(e) => Some(e),
+            EvalError::Track(e) | EvalError::Calibration(e) => Some(e),
             _ => None,
         }
     }
@@ -111,6 +124,8 @@ impl ceusp_edge::Error for EvalError {
             EvalError::Dataset(e) => ceusp_edge::Error::kind(e),
             EvalError::Encoder(e) => ceusp_edge::Error::kind(e),
             EvalError::Table(e) => ceusp_edge::Error::kind(e),
+            EvalError::Search(e) => ceusp_edge::Error::kind(e),
+            EvalError::Track(e) | EvalError::Calibration(e) => ceusp_edge::Error::kind(e),
             _ => ErrorKind::InvalidInput,
         }
     }
@@ -124,6 +139,16 @@ impl From<DatasetError> for EvalError {
 impl From<EncoderError> for EvalError {
     fn from(e: EncoderError) -> Self {
         EvalError::Encoder(e)
+    }
+}
+impl From<SearchError> for EvalError {
+    fn from(e: SearchError) -> Self {
+        EvalError::Search(e)
+    }
+}
+impl From<TrackError> for EvalError {
+    fn from(e: TrackError) -> Self {
+        EvalError::Track(e)
     }
 }
 impl From<TableError> for EvalError {
@@ -290,8 +315,7 @@ pub fn build_table(
 
 /// The query code a table wants for a descriptor (projected first for codec 2).
 pub fn query_code(table: &TableView<'_>, descriptor: &[f32]) -> Result<(Vec<i8>, f32), EvalError> {
-    let q = ceusp_edge::search::QueryBuf::prepare(table, descriptor)
-        .map_err(|e| EvalError::BadInput(format!("query: {e}")))?;
+    let q = ceusp_edge::search::QueryBuf::prepare(table, descriptor)?;
     Ok((q.codes().to_vec(), q.scale()))
 }
 
