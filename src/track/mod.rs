@@ -1,10 +1,10 @@
 //! Sequential localization: a tracker over the per-frame fixes, and the calibration that
 //! turns a fix's confidence into an abstention threshold.
 //!
-//! One frame's [`Fix`] is either near the truth (tens of metres) or a look-alike place far
+//! One frame's [`Fix`](crate::localize::Fix) is either near the truth (tens of metres) or a look-alike place far
 //! away (km). A drone cannot jump, so a motion model separates the two: a constant-velocity
 //! Kalman filter averages the noise of the good fixes, a gate rejects the far ones, and the
-//! prediction narrows the next search to a [`GeoWindow`]. When the evidence runs out the
+//! prediction narrows the next search to a [`GeoWindow`](crate::search::GeoWindow). When the evidence runs out the
 //! tracker says so ([`TrackState::Lost`], no estimate) rather than report a wrong position.
 //!
 //! ## The frame loop
@@ -23,7 +23,7 @@
 //! observations of the same instant.
 //!
 //! ## The model
-//! State per axis (east, north of a [`LocalFrame`] anchored at the first fix of the latest
+//! State per axis (east, north of a [`LocalFrame`](crate::geo::LocalFrame) anchored at the first fix of the latest
 //! (re-)initialisation): position and velocity. Process noise is white acceleration of
 //! spectral density `q = accel_sigma_mps2²` (m²/s³), `Q = q·[[dt³/3, dt²/2], [dt²/2, dt]]`.
 //! The model, the fix noise and the odometry noise are isotropic and both axes are always
