@@ -1,0 +1,735 @@
+//! The ground view: the plan that warps a posed frame into a north-up nadir view of a
+//! ground square, its pixel ↔ ground mappings and the fixed-point bilinear warp.
+
+use super::camera::Lens;
+use super::pose::{apply, below_horizon, mul, norm3, transpose};
+use super::*;
+use crate::geo::{GeoPoint, LocalFrame, LocalPoint};
+
+/// The rectification plan for one frame: a north-up nadir view, `out_px`×`out_px`, of a
+/// `footprint_m`×`footprint_m` ground square centred on the ground point seen at the
+/// principal point.
+///
+/// Output pixel (i, j)'s centre is the ground point, relative to that centre point,
+/// east = (i + 0.5 − out_px/2)·footprint_m/out_px, north = −(j + 0.5 − out_px/2)·footprint_m/out_px.
+/// Ground coordinates in the methods are metres east/north of the drone's nadir point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GroundView {
+    lens: Lens,
+    pose: GimbalPose,
+    /// Camera-to-world rotation.
+    rot: Mat3,
+    /// World-to-camera rotation (the transpose).
+    rot_t: Mat3,
+    /// Image-centre ground point, metres east/north of the nadir point.
+    centre: (f64, f64),
+    footprint_m: f64,
+    out_px: u32,
+    /// Output pixel (i, j, 1) → camera-frame vector towards its ground point.
+    out_to_cam: Mat3,
+}
+
+impl GroundView {
+    /// Plans the rectification of frames from `camera` at `pose` into an `out_px`×`out_px`
+    /// view of a `footprint_m` ground square.
+    ///
+    /// Fails on an invalid pose, camera or size, when any point of the image border is
+    /// less than [`MIN_DEPRESSION_DEG`] below the horizon ([`RectifyError::HorizonInView`]),
+    /// or when the image-centre ray or a footprint corner does not meet the ground in
+    /// front of the camera that far below the horizon ([`RectifyError::GroundNotHit`]).
+    pub fn new(
+        camera: &CameraModel,
+        pose: &GimbalPose,
+        footprint_m: f64,
+        out_px: u32,
+    ) -> Result<Self, RectifyError> {
+        let rot = pose.camera_to_world()?;
+        if !footprint_m.is_finite() {
+            return Err(RectifyError::NonFinite);
+        }
+        if footprint_m <= 0.0 || out_px == 0 {
+            return Err(RectifyError::BadFootprint);
+        }
+        let lens = Lens::new(camera)?;
+        let mut view = GroundView {
+            lens,
+            pose: *pose,
+            rot,
+            rot_t: transpose(&rot),
+            centre: (0.0, 0.0),
+            footprint_m,
+            out_px,
+            out_to_cam: [[0.0; 3]; 3],
+        };
+
+        // No part of the image border may be near or above the horizon.
+        let (w, h) = (camera.width as f64, camera.height as f64);
+        let n = EDGE_SAMPLES as f64;
+        for k in 0..EDGE_SAMPLES {
+            let t = k as f64 / n;
+            for (u, v) in [
+                (w * t, 0.0),
+                (w, h * t),
+                (w * (1.0 - t), h),
+                (0.0, h * (1.0 - t)),
+            ] {
+                let (xu, yu) = view.lens.unproject(u, v)?;
+                if !below_horizon(apply(&rot, [xu, yu, 1.0])) {
+                    return Err(RectifyError::HorizonInView);
+                }
+            }
+        }
+
+        // The principal point's ray (the optical axis) fixes the footprint's centre.
+        view.centre = view.ground_of_ray([rot[0][2], rot[1][2], rot[2][2]])?;
+
+        // The footprint's corners must be in front of the camera, well below the horizon.
+        // The region of valid ground points is convex, so the whole square then is.
+        let half = footprint_m / 2.0;
+        for (de, dn) in [(-half, -half), (half, -half), (-half, half), (half, half)] {
+            view.pixel_of_ground(view.centre.0 + de, view.centre.1 + dn)
+                .map_err(|_| RectifyError::GroundNotHit)?;
+        }
+
+        // Output pixel (i, j) → world point: an affine map, then the rotation.
+        let s = footprint_m / out_px as f64;
+        let o = 0.5 - out_px as f64 / 2.0;
+        let to_world = [
+            [s, 0.0, view.centre.0 + o * s],
+            [0.0, -s, view.centre.1 - o * s],
+            [0.0, 0.0, -pose.agl_m],
+        ];
+        view.out_to_cam = mul(&view.rot_t, &to_world);
+
+        let last = out_px - 1;
+        for (i, j) in [(0, 0), (last, 0), (0, last), (last, last)] {
+            view.source_of_output(i, j)?;
+        }
+        Ok(view)
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &CameraModel {
+        &self.lens.cam
+    }
+
+    /// The pose.
+    pub fn pose(&self) -> &GimbalPose {
+        &self.pose
+    }
+
+    /// Side of the output view, px.
+    pub fn out_px(&self) -> u32 {
+        self.out_px
+    }
+
+    /// Side of the ground footprint, metres.
+    pub fn footprint_m(&self) -> f64 {
+        self.footprint_m
+    }
+
+    /// Ground size of one output pixel, metres.
+    pub fn metres_per_px(&self) -> f64 {
+        self.footprint_m / self.out_px as f64
+    }
+
+    /// Where the image-centre ground point (the footprint's centre) lies relative to the
+    /// drone's nadir point: (east, north), metres.
+    pub fn centre_offset_m(&self) -> (f64, f64) {
+        self.centre
+    }
+
+    /// The drone's own position from the geographic position of the footprint's centre
+    /// (e.g. a localization fix on the rectified view): the matched point minus
+    /// [`centre_offset_m`](Self::centre_offset_m), in the equirectangular
+    /// [`LocalFrame`] about the matched point.
+    pub fn drone_position(&self, matched: GeoPoint) -> GeoPoint {
+        LocalFrame::new(matched).to_geo(LocalPoint {
+            east_m: -self.centre.0,
+            north_m: -self.centre.1,
+        })
+    }
+
+    /// Ground point (metres east/north of the nadir point) → source pixel (continuous
+    /// coordinates, distortion applied; may lie outside the image).
+    pub fn pixel_of_ground(&self, east_m: f64, north_m: f64) -> Result<(f64, f64), RectifyError> {
+        if !(east_m.is_finite() && north_m.is_finite()) {
+            return Err(RectifyError::NonFinite);
+        }
+        let p = [east_m, north_m, -self.pose.agl_m];
+        if !below_horizon(p) {
+            return Err(RectifyError::GroundNotHit);
+        }
+        self.pixel_of_camera(apply(&self.rot_t, p))
+    }
+
+    /// Source pixel → the ground point its ray meets (metres east/north of the nadir point).
+    pub fn ground_of_pixel(&self, u: f64, v: f64) -> Result<(f64, f64), RectifyError> {
+        if !(u.is_finite() && v.is_finite()) {
+            return Err(RectifyError::NonFinite);
+        }
+        let (xu, yu) = self.lens.unproject(u, v)?;
+        self.ground_of_ray(apply(&self.rot, [xu, yu, 1.0]))
+    }
+
+    /// Output pixel (i, j)'s centre → its ground point (metres east/north of the nadir point).
+    pub fn ground_of_output(&self, i: u32, j: u32) -> Result<(f64, f64), RectifyError> {
+        if i >= self.out_px || j >= self.out_px {
+            return Err(RectifyError::OutputPixel);
+        }
+        let s = self.metres_per_px();
+        let o = 0.5 - self.out_px as f64 / 2.0;
+        Ok((
+            self.centre.0 + (i as f64 + o) * s,
+            self.centre.1 - (j as f64 + o) * s,
+        ))
+    }
+
+    /// Output pixel (i, j)'s centre → source pixel (continuous coordinates; may lie
+    /// outside the image). Finite for every pixel of the view.
+    pub fn source_of_output(&self, i: u32, j: u32) -> Result<(f64, f64), RectifyError> {
+        if i >= self.out_px || j >= self.out_px {
+            return Err(RectifyError::OutputPixel);
+        }
+        self.pixel_of_camera(apply(&self.out_to_cam, [i as f64, j as f64, 1.0]))
+    }
+
+    /// Warps an interleaved RGB8 frame (`src_w`×`src_h`, the camera's size) into the
+    /// `out_px`×`out_px` RGB8 view `dst`.
+    ///
+    /// Bilinear interpolation between pixel centres with [`WEIGHT_BITS`]-bit fixed-point
+    /// weights, rounded half up. Border rule: a source position inside the image
+    /// rectangle [0, width]×[0, height] is sampled with its neighbours clamped to the
+    /// image (edge pixels replicate out to the image's edge); a position outside it is
+    /// black (0, 0, 0).
+    pub fn warp_rgb8(
+        &self,
+        src: &[u8],
+        src_w: u32,
+        src_h: u32,
+        dst: &mut [u8],
+    ) -> Result<(), RectifyError> {
+        if src_w != self.lens.cam.width || src_h != self.lens.cam.height {
+            return Err(RectifyError::FrameSize);
+        }
+        let src_len = (src_w as usize)
+            .checked_mul(src_h as usize)
+            .and_then(|n| n.checked_mul(3));
+        let n = self.out_px as usize;
+        let dst_len = n.checked_mul(n).and_then(|m| m.checked_mul(3));
+        if src_len != Some(src.len()) || dst_len != Some(dst.len()) {
+            return Err(RectifyError::BufferSize);
+        }
+        for (k, out) in dst.chunks_exact_mut(3).enumerate() {
+            let (i, j) = ((k % n) as u32, (k / n) as u32);
+            let rgb = match self.source_of_output(i, j) {
+                Ok((x, y)) => sample_rgb8(src, src_w, src_h, x, y),
+                Err(_) => [0; 3],
+            };
+            out.copy_from_slice(&rgb);
+        }
+        Ok(())
+    }
+
+    /// Camera-frame vector → pixel; the point must be in front of the camera.
+    fn pixel_of_camera(&self, c: [f64; 3]) -> Result<(f64, f64), RectifyError> {
+        if !(c[2] > 0.0 && c[2] >= 1e-12 * norm3(c)) {
+            return Err(RectifyError::GroundNotHit);
+        }
+        let (u, v) = self.lens.project(c[0] / c[2], c[1] / c[2]);
+        if !(u.is_finite() && v.is_finite()) {
+            return Err(RectifyError::GroundNotHit);
+        }
+        Ok((u, v))
+    }
+
+    /// World direction from the camera → ground point (east, north).
+    fn ground_of_ray(&self, d: [f64; 3]) -> Result<(f64, f64), RectifyError> {
+        if !below_horizon(d) {
+            return Err(RectifyError::GroundNotHit);
+        }
+        let t = self.pose.agl_m / -d[2];
+        let (e, n) = (t * d[0], t * d[1]);
+        if !(e.is_finite() && n.is_finite()) {
+            return Err(RectifyError::GroundNotHit);
+        }
+        Ok((e, n))
+    }
+}
+
+/// Bilinear RGB8 sample at continuous position (x, y); see [`GroundView::warp_rgb8`].
+/// `src` holds exactly `w`×`h`×3 bytes (checked by the caller; out-of-range reads give
+/// black rather than a panic).
+fn sample_rgb8(src: &[u8], w: u32, h: u32, x: f64, y: f64) -> [u8; 3] {
+    if !(x >= 0.0 && x <= w as f64 && y >= 0.0 && y <= h as f64) {
+        return [0; 3];
+    }
+    const ONE: i64 = 1 << WEIGHT_BITS;
+    let scale = ONE as f64;
+    // Quantise, round half up, then move to pixel-centre coordinates (−0.5 px).
+    let qx = libm::floor(x * scale + 0.5) as i64 - ONE / 2;
+    let qy = libm::floor(y * scale + 0.5) as i64 - ONE / 2;
+    let (x0, y0) = (qx >> WEIGHT_BITS, qy >> WEIGHT_BITS);
+    let (wx, wy) = ((qx & (ONE - 1)) as u32, (qy & (ONE - 1)) as u32);
+    let (wmax, hmax) = (w as i64 - 1, h as i64 - 1);
+    let xs = [x0.clamp(0, wmax) as usize, (x0 + 1).clamp(0, wmax) as usize];
+    let ys = [y0.clamp(0, hmax) as usize, (y0 + 1).clamp(0, hmax) as usize];
+    let one = ONE as u32;
+    let weights = [
+        (one - wx) * (one - wy),
+        wx * (one - wy),
+        (one - wx) * wy,
+        wx * wy,
+    ];
+    let corners = [
+        (xs[0], ys[0]),
+        (xs[1], ys[0]),
+        (xs[0], ys[1]),
+        (xs[1], ys[1]),
+    ];
+    let mut acc = [0u32; 3];
+    for ((cx, cy), wgt) in corners.into_iter().zip(weights) {
+        let at = (cy * w as usize + cx) * 3;
+        let Some(px) = src.get(at..at + 3) else {
+            return [0; 3];
+        };
+        for (a, &p) in acc.iter_mut().zip(px) {
+            *a += p as u32 * wgt;
+        }
+    }
+    let half = 1u32 << (2 * WEIGHT_BITS - 1);
+    acc.map(|a| ((a + half) >> (2 * WEIGHT_BITS)) as u8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::{cam, cam_distorted, pose};
+    use super::*;
+    use crate::geo::haversine_m;
+    #[test]
+    fn nadir_axes_on_a_non_square_frame() {
+        let c = cam();
+        let v = GroundView::new(&c, &GimbalPose::nadir(100.0), 50.0, 64).unwrap();
+        assert_eq!(v.centre_offset_m(), (0.0, 0.0));
+        let (e, n) = v.ground_of_pixel(c.cx + 100.0, c.cy).unwrap();
+        assert!((e - 100.0 * 100.0 / c.fx).abs() < 1e-9 && n.abs() < 1e-9);
+        let (e, n) = v.ground_of_pixel(c.cx, c.cy + 100.0).unwrap();
+        assert!(e.abs() < 1e-9 && (n + 100.0 * 100.0 / c.fy).abs() < 1e-9);
+    }
+
+    #[test]
+    fn nadir_identity_mapping() {
+        let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
+        let agl = 120.0;
+        let footprint = 64.0 * agl / c.fx;
+        for out in [64u32, 32, 16, 7] {
+            let v = GroundView::new(&c, &GimbalPose::nadir(agl), footprint, out).unwrap();
+            let scale = 64.0 / out as f64;
+            for j in 0..out {
+                for i in 0..out {
+                    let (x, y) = v.source_of_output(i, j).unwrap();
+                    assert!((x - (i as f64 + 0.5) * scale).abs() < 1e-9, "{i} {j} {x}");
+                    assert!((y - (j as f64 + 0.5) * scale).abs() < 1e-9, "{i} {j} {y}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nadir_identity_warp_is_bit_exact() {
+        let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
+        let agl = 80.0;
+        let v = GroundView::new(&c, &GimbalPose::nadir(agl), 64.0 * agl / c.fx, 64).unwrap();
+        let mut seed = 0x1234_5678u32;
+        let src: Vec<u8> = (0..64 * 64 * 3)
+            .map(|_| {
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (seed >> 24) as u8
+            })
+            .collect();
+        let mut dst = vec![0u8; 64 * 64 * 3];
+        v.warp_rgb8(&src, 64, 64, &mut dst).unwrap();
+        assert_eq!(src, dst);
+    }
+
+    #[test]
+    fn yaw_90_top_centre_goes_right() {
+        let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
+        let agl = 100.0;
+        let v = GroundView::new(&c, &pose(-90.0, 0.0, 90.0, agl), 64.0 * agl / c.fx, 64).unwrap();
+        // A white pixel at the top centre of the frame (image up = east) ...
+        let mut src = vec![0u8; 64 * 64 * 3];
+        let at = (3 * 64 + 31) * 3;
+        src[at..at + 3].copy_from_slice(&[255, 128, 7]);
+        let mut dst = vec![0u8; 64 * 64 * 3];
+        v.warp_rgb8(&src, 64, 64, &mut dst).unwrap();
+        // ... lands at the right centre of the north-up view, and nowhere else.
+        let mut expected = vec![0u8; 64 * 64 * 3];
+        let at = (31 * 64 + 60) * 3;
+        expected[at..at + 3].copy_from_slice(&[255, 128, 7]);
+        assert_eq!(dst, expected);
+    }
+
+    #[test]
+    fn oblique_45_centre_offset_along_heading() {
+        for (yaw, e, n) in [
+            (0.0, 0.0, 1.0),
+            (90.0, 1.0, 0.0),
+            (180.0, 0.0, -1.0),
+            (-90.0, -1.0, 0.0),
+        ] {
+            let v = GroundView::new(&cam(), &pose(-45.0, 7.0, yaw, 100.0), 40.0, 32).unwrap();
+            let (oe, on) = v.centre_offset_m();
+            assert!(
+                (oe - 100.0 * e).abs() < 1e-9 && (on - 100.0 * n).abs() < 1e-9,
+                "{yaw}: {oe} {on}"
+            );
+        }
+        let v = GroundView::new(&cam(), &pose(-60.0, 0.0, 0.0, 100.0), 40.0, 32).unwrap();
+        let (_, on) = v.centre_offset_m();
+        assert!((on - 100.0 / 60f64.to_radians().tan()).abs() < 1e-9);
+        // The centre output pixels straddle the centre point.
+        let (ge, gn) = v.ground_of_output(16, 16).unwrap();
+        assert!((ge - 40.0 / 64.0).abs() < 1e-9 && (gn - on + 40.0 / 64.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn drone_position_undoes_the_offset() {
+        let matched = GeoPoint::from_degrees(30.32, 120.36).unwrap();
+        let v = GroundView::new(&cam(), &GimbalPose::nadir(100.0), 50.0, 32).unwrap();
+        assert_eq!(v.drone_position(matched), matched);
+        let v = GroundView::new(&cam(), &pose(-45.0, 0.0, 0.0, 100.0), 50.0, 32).unwrap();
+        let drone = v.drone_position(matched);
+        assert!((haversine_m(drone, matched) - 100.0).abs() < 0.05);
+        assert!(drone.lat_e7() < matched.lat_e7());
+        assert!((drone.lon_e7() - matched.lon_e7()).abs() <= 1);
+    }
+
+    #[test]
+    fn errors() {
+        let c = cam();
+        let new = |p: GimbalPose, fp: f64, out: u32| GroundView::new(&c, &p, fp, out);
+        assert_eq!(
+            new(pose(0.0, 0.0, 0.0, 100.0), 50.0, 32),
+            Err(RectifyError::PitchAboveHorizon)
+        );
+        assert_eq!(
+            new(pose(10.0, 0.0, 0.0, 100.0), 50.0, 32),
+            Err(RectifyError::PitchAboveHorizon)
+        );
+        assert_eq!(
+            new(pose(-91.0, 0.0, 0.0, 100.0), 50.0, 32),
+            Err(RectifyError::BadPose)
+        );
+        assert_eq!(
+            new(pose(-90.0, 0.0, 0.0, 0.0), 50.0, 32),
+            Err(RectifyError::BadPose)
+        );
+        assert_eq!(
+            new(pose(-90.0, 0.0, 0.0, -5.0), 50.0, 32),
+            Err(RectifyError::BadPose)
+        );
+        assert_eq!(
+            new(pose(-5.0, 0.0, 0.0, 100.0), 200.0, 64),
+            Err(RectifyError::HorizonInView)
+        );
+        // 60° vertical FOV 4:3 (±23.4° vertically, ±30° horizontally): at pitch −30 the top
+        // edge is 6.6° below the horizon; at −24 only 0.6°; rolled 90°, the side edge is at it.
+        assert!(new(pose(-30.0, 0.0, 0.0, 100.0), 50.0, 32).is_ok());
+        assert_eq!(
+            new(pose(-24.0, 0.0, 0.0, 100.0), 50.0, 32),
+            Err(RectifyError::HorizonInView)
+        );
+        assert_eq!(
+            new(pose(-30.0, 90.0, 0.0, 100.0), 50.0, 32),
+            Err(RectifyError::HorizonInView)
+        );
+        // Footprint corners 14 km away at 100 m: within 1° of the horizon.
+        assert_eq!(
+            new(pose(-45.0, 0.0, 0.0, 100.0), 20_000.0, 64),
+            Err(RectifyError::GroundNotHit)
+        );
+        // Sizes.
+        assert_eq!(
+            new(GimbalPose::nadir(100.0), 0.0, 32),
+            Err(RectifyError::BadFootprint)
+        );
+        assert_eq!(
+            new(GimbalPose::nadir(100.0), -1.0, 32),
+            Err(RectifyError::BadFootprint)
+        );
+        assert_eq!(
+            new(GimbalPose::nadir(100.0), 50.0, 0),
+            Err(RectifyError::BadFootprint)
+        );
+        for (w, h) in [(0, 480), (640, 0)] {
+            let bad = CameraModel {
+                width: w,
+                height: h,
+                ..c
+            };
+            assert_eq!(
+                GroundView::new(&bad, &GimbalPose::nadir(100.0), 50.0, 32),
+                Err(RectifyError::BadCamera)
+            );
+        }
+        for bad in [
+            CameraModel { fx: 0.0, ..c },
+            CameraModel { fy: -1.0, ..c },
+            CameraModel { cx: -0.5, ..c },
+            CameraModel { cy: 481.0, ..c },
+        ] {
+            assert_eq!(bad.validate(), Err(RectifyError::BadCamera));
+        }
+        // Distortion: folds back inside the image, or absurd coefficients.
+        assert_eq!(c.with_distortion(-0.6, 0.0), Err(RectifyError::Distortion));
+        assert_eq!(c.with_distortion(200.0, 0.0), Err(RectifyError::Distortion));
+        assert_eq!(c.with_distortion(0.0, -1.0), Err(RectifyError::Distortion));
+        assert!(c.with_distortion(0.5, 0.5).is_ok());
+        // Points.
+        let v = new(pose(-45.0, 0.0, 0.0, 100.0), 50.0, 32).unwrap();
+        assert_eq!(
+            v.ground_of_pixel(320.0, -1e4),
+            Err(RectifyError::GroundNotHit)
+        );
+        assert_eq!(
+            v.pixel_of_ground(0.0, -200.0),
+            Err(RectifyError::GroundNotHit)
+        );
+        assert_eq!(
+            v.pixel_of_ground(f64::NAN, 0.0),
+            Err(RectifyError::NonFinite)
+        );
+        assert_eq!(
+            v.ground_of_pixel(0.0, f64::INFINITY),
+            Err(RectifyError::NonFinite)
+        );
+        assert_eq!(v.source_of_output(32, 0), Err(RectifyError::OutputPixel));
+        assert_eq!(v.ground_of_output(0, 32), Err(RectifyError::OutputPixel));
+    }
+
+    #[test]
+    fn non_finite_fields() {
+        let c = cam_distorted();
+        let p = pose(-60.0, 3.0, 20.0, 100.0);
+        assert!(GroundView::new(&c, &p, 50.0, 32).is_ok());
+        for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let cams = [
+                CameraModel { fx: x, ..c },
+                CameraModel { fy: x, ..c },
+                CameraModel { cx: x, ..c },
+                CameraModel { cy: x, ..c },
+                CameraModel { k1: x, ..c },
+                CameraModel { k2: x, ..c },
+            ];
+            for bad in cams {
+                assert_eq!(
+                    GroundView::new(&bad, &p, 50.0, 32),
+                    Err(RectifyError::NonFinite)
+                );
+            }
+            let poses = [
+                GimbalPose { pitch_deg: x, ..p },
+                GimbalPose { roll_deg: x, ..p },
+                GimbalPose { yaw_deg: x, ..p },
+                GimbalPose { agl_m: x, ..p },
+            ];
+            for bad in poses {
+                assert_eq!(
+                    GroundView::new(&c, &bad, 50.0, 32),
+                    Err(RectifyError::NonFinite)
+                );
+            }
+            assert_eq!(GroundView::new(&c, &p, x, 32), Err(RectifyError::NonFinite));
+            assert_eq!(
+                CameraModel::from_hfov(640, 480, x),
+                Err(RectifyError::NonFinite)
+            );
+        }
+    }
+
+    #[test]
+    fn buffer_checks() {
+        let c = CameraModel::from_hfov(8, 6, 60.0).unwrap();
+        let v = GroundView::new(&c, &GimbalPose::nadir(50.0), 20.0, 4).unwrap();
+        let src = vec![0u8; 8 * 6 * 3];
+        let mut dst = vec![0u8; 4 * 4 * 3];
+        assert_eq!(v.warp_rgb8(&src, 8, 6, &mut dst), Ok(()));
+        assert_eq!(
+            v.warp_rgb8(&src[1..], 8, 6, &mut dst),
+            Err(RectifyError::BufferSize)
+        );
+        assert_eq!(
+            v.warp_rgb8(&src, 8, 6, &mut dst[3..]),
+            Err(RectifyError::BufferSize)
+        );
+        let mut big = vec![0u8; 4 * 4 * 3 + 3];
+        assert_eq!(
+            v.warp_rgb8(&src, 8, 6, &mut big),
+            Err(RectifyError::BufferSize)
+        );
+        assert_eq!(
+            v.warp_rgb8(&src, 6, 8, &mut dst),
+            Err(RectifyError::FrameSize)
+        );
+        assert_eq!(
+            v.warp_rgb8(&src, 8, 5, &mut dst),
+            Err(RectifyError::FrameSize)
+        );
+        use crate::Error;
+        assert_eq!(
+            RectifyError::BufferSize.kind(),
+            crate::ErrorKind::DimensionMismatch
+        );
+        assert_eq!(
+            RectifyError::FrameSize.kind(),
+            crate::ErrorKind::DimensionMismatch
+        );
+        assert_eq!(
+            RectifyError::HorizonInView.kind(),
+            crate::ErrorKind::InvalidInput
+        );
+    }
+
+    #[test]
+    fn border_rule() {
+        // Footprint 1.5 times the frame's own on 8 px: output i samples source
+        // x = 2 + 0.75·(i − 3.5), so i = 0 and 7 fall outside the image.
+        let c = CameraModel::from_hfov(4, 4, 70.0).unwrap();
+        let v = GroundView::new(&c, &GimbalPose::nadir(10.0), 1.5 * 4.0 * 10.0 / c.fx, 8).unwrap();
+        let src: Vec<u8> = (0..4 * 4 * 3).map(|k| 10 + 5 * k as u8).collect();
+        let mut dst = vec![1u8; 8 * 8 * 3];
+        v.warp_rgb8(&src, 4, 4, &mut dst).unwrap();
+        let px = |i: usize, j: usize| &dst[(j * 8 + i) * 3..(j * 8 + i) * 3 + 3];
+        let sp = |i: usize, j: usize| &src[(j * 4 + i) * 3..(j * 4 + i) * 3 + 3];
+        assert_eq!(px(0, 0), [0, 0, 0]);
+        assert_eq!(px(7, 3), [0, 0, 0]);
+        assert_eq!(px(3, 0), [0, 0, 0]);
+        // (0.125, 0.125) and (3.875, 3.875): inside the image, outside the centres'
+        // square: the edge pixel replicates.
+        assert_eq!(px(1, 1), sp(0, 0));
+        assert_eq!(px(6, 6), sp(3, 3));
+        assert_eq!(px(6, 1), sp(3, 0));
+        // (0.875, 0.875): 3/8 of the way from pixel centre 0 to 1 in both directions.
+        let expect: Vec<u8> = (0..3)
+            .map(|ch| {
+                let p = |x: usize, y: usize| src[(y * 4 + x) * 3 + ch] as f64;
+                let val = 0.390625 * p(0, 0) + 0.234375 * (p(1, 0) + p(0, 1)) + 0.140625 * p(1, 1);
+                libm::floor(val + 0.5) as u8
+            })
+            .collect();
+        assert_eq!(px(2, 2), &expect[..]);
+    }
+
+    mod props {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn camera(distorted: bool) -> CameraModel {
+            if distorted {
+                cam_distorted()
+            } else {
+                cam()
+            }
+        }
+
+        fn wild() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                any::<f64>(),
+                -1e3..1e3f64,
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(f64::NEG_INFINITY),
+                Just(0.0),
+                Just(1e308),
+                Just(-1e-308),
+            ]
+        }
+
+        /// Mostly a plausible value in `range`, sometimes anything.
+        fn mostly(range: core::ops::Range<f64>) -> impl Strategy<Value = f64> {
+            prop_oneof![9 => range, 1 => wild()]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(1024))]
+
+            #[test]
+            fn pixel_ground_pixel(
+                pitch in -90.0..-40.0f64, yaw in -360.0..360.0f64, roll in -10.0..10.0f64,
+                agl in 50.0..300.0f64, u in 0.0..640.0f64, v in 0.0..480.0f64, distorted: bool,
+            ) {
+                let view = GroundView::new(&camera(distorted), &pose(pitch, roll, yaw, agl), 30.0, 16).unwrap();
+                let (e, n) = view.ground_of_pixel(u, v).unwrap();
+                let (u2, v2) = view.pixel_of_ground(e, n).unwrap();
+                prop_assert!((u2 - u).abs() < 1e-6 && (v2 - v).abs() < 1e-6, "{u} {v} -> {u2} {v2}");
+            }
+
+            #[test]
+            fn ground_pixel_ground(
+                pitch in -90.0..-40.0f64, yaw in -360.0..360.0f64, roll in -10.0..10.0f64,
+                agl in 50.0..300.0f64, de in -0.6..0.6f64, dn in -0.6..0.6f64, distorted: bool,
+            ) {
+                let view = GroundView::new(&camera(distorted), &pose(pitch, roll, yaw, agl), 30.0, 16).unwrap();
+                let (ce, cn) = view.centre_offset_m();
+                let (e, n) = (ce + de * agl, cn + dn * agl);
+                let (u, v) = view.pixel_of_ground(e, n).unwrap();
+                let (e2, n2) = view.ground_of_pixel(u, v).unwrap();
+                prop_assert!((e2 - e).abs() < 1e-6 && (n2 - n).abs() < 1e-6, "{e} {n} -> {e2} {n2}");
+            }
+
+            #[test]
+            fn never_panics(
+                pitch in mostly(-90.0..-50.0), roll in mostly(-20.0..20.0), yaw in wild(),
+                agl in mostly(1.0..500.0), fx in mostly(5.0..60.0), fy in mostly(5.0..60.0),
+                cx in mostly(0.0..4.0), cy in mostly(0.0..4.0), k1 in mostly(-0.5..0.5),
+                k2 in mostly(-0.5..0.5), footprint in mostly(0.1..500.0),
+                w in 0u32..10, h in 0u32..10, out in 0u32..10,
+                probe in (wild(), wild()),
+            ) {
+                let c = CameraModel { width: w, height: h, fx, fy, cx, cy, k1, k2 };
+                let p = pose(pitch, roll, yaw, agl);
+                let _ = CameraModel::parse_spec("pinhole:1:1:1:1", w, h);
+                if let Ok(view) = GroundView::new(&c, &p, footprint, out) {
+                    let last = out - 1;
+                    for (i, j) in [(0, 0), (last, 0), (0, last), (last, last)] {
+                        let (x, y) = view.source_of_output(i, j).unwrap();
+                        prop_assert!(x.is_finite() && y.is_finite());
+                    }
+                    let src = vec![200u8; (w * h * 3) as usize];
+                    let mut dst = vec![0u8; (out * out * 3) as usize];
+                    prop_assert!(view.warp_rgb8(&src, w, h, &mut dst).is_ok());
+                    let probes = [view.ground_of_pixel(probe.0, probe.1), view.pixel_of_ground(probe.0, probe.1)];
+                    for (a, b) in probes.into_iter().flatten() {
+                        prop_assert!(a.is_finite() && b.is_finite());
+                    }
+                    let (oe, on) = view.centre_offset_m();
+                    prop_assert!(oe.is_finite() && on.is_finite());
+                }
+            }
+
+            #[test]
+            fn plausible_poses_never_panic(
+                pitch in -100.0..5.0f64, roll in -200.0..200.0f64, yaw in wild(),
+                agl in -10.0..1e6f64, hfov in -10.0..200.0f64, k1 in -2.0..2.0f64,
+                k2 in -2.0..2.0f64, footprint in -10.0..1e5f64, out in 0u32..12,
+                w in 1u32..12, h in 1u32..12,
+            ) {
+                let Ok(c) = CameraModel::from_hfov(w, h, hfov) else { return Ok(()) };
+                let c = CameraModel { k1, k2, ..c };
+                if let Ok(view) = GroundView::new(&c, &pose(pitch, roll, yaw, agl), footprint, out) {
+                    let src = vec![9u8; (w * h * 3) as usize];
+                    let mut dst = vec![0u8; (out * out * 3) as usize];
+                    prop_assert!(view.warp_rgb8(&src, w, h, &mut dst).is_ok());
+                    for j in 0..out {
+                        for i in 0..out {
+                            let (x, y) = view.source_of_output(i, j).unwrap();
+                            prop_assert!(x.is_finite() && y.is_finite());
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
