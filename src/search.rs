@@ -385,6 +385,40 @@ mod simd {
     ) -> TopK<K> {
         scan(gallery, query, window)
     }
+
+    /// The wider builds of the scan this CPU runs, by name, narrowest first: what the
+    /// tests compare with the baseline (dispatch runs only the widest).
+    #[cfg(test)]
+    pub(super) fn variants<G: Gallery + ?Sized, const K: usize>(
+    ) -> std::vec::Vec<(&'static str, super::Scan<G, K>)> {
+        let mut v: std::vec::Vec<(&'static str, super::Scan<G, K>)> = std::vec::Vec::new();
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: listed only where the CPU has AVX2.
+            v.push(("avx2", |g, q, w| unsafe { scan_avx2(g, q, w) }));
+        }
+        if std::is_x86_feature_detected!("avx512bw") {
+            // SAFETY: listed only where the CPU has AVX-512BW.
+            v.push(("avx512bw", |g, q, w| unsafe { scan_avx512bw(g, q, w) }));
+        }
+        v
+    }
+}
+
+/// A build of [`scan`].
+#[cfg(test)]
+type Scan<G, const K: usize> = fn(&G, &Query<'_>, Option<&WindowTest>) -> TopK<K>;
+
+/// Every build of [`scan`] this CPU runs, the baseline (the build's target) first.
+#[cfg(test)]
+fn variants<G: Gallery + ?Sized, const K: usize>() -> heapless::Vec<(&'static str, Scan<G, K>), 4> {
+    #[allow(unused_mut)]
+    let mut v: heapless::Vec<(&'static str, Scan<G, K>), 4> = heapless::Vec::new();
+    let _ = v.push(("baseline", |g, q, w| scan(g, q, w)));
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    for variant in simd::variants() {
+        let _ = v.push(variant);
+    }
+    v
 }
 
 /// Inserts `m` keeping `top` sorted by score (desc), earlier entries first on ties.
@@ -508,5 +542,146 @@ mod tests {
                 found: 4
             })
         );
+    }
+
+    extern crate std;
+
+    /// The variants a CPU with these features must run, asked independently of
+    /// [`variants`].
+    fn expected_variants() -> heapless::Vec<&'static str, 4> {
+        #[allow(unused_mut)]
+        let mut v = heapless::Vec::new();
+        let _ = v.push("baseline");
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        for (feature, name) in [
+            (std::is_x86_feature_detected!("avx2"), "avx2"),
+            (std::is_x86_feature_detected!("avx512bw"), "avx512bw"),
+        ] {
+            if feature {
+                let _ = v.push(name);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn variants_are_the_cpus() {
+        let names: heapless::Vec<&str, 4> = variants::<RamTable<1, 1>, 1>()
+            .iter()
+            .map(|v| v.0)
+            .collect();
+        std::println!("table scan variants run on this CPU: {names:?}");
+        assert_eq!(names, expected_variants());
+    }
+
+    /// A table of `rows` (codes, scale, position offset) and a query: every variant
+    /// must return the baseline's matches, bit for bit, with and without a window.
+    fn check_all<const D: usize>(
+        rows: &[(std::vec::Vec<i8>, f32, (i32, i32))],
+        query: &[i8],
+        q_scale: f32,
+    ) {
+        let mut t: RamTable<64, D> = RamTable::new(TableMeta::new(gp(30.0, 120.0)));
+        for (i, (codes, scale, (dlat, dlon))) in rows.iter().enumerate() {
+            let code = Query::new(&codes[..D], *scale).unwrap();
+            let p = GeoPoint::from_e7(300_000_000 + dlat, 1_200_000_000 + dlon).unwrap();
+            t.insert_code(i as u32, p, &code).unwrap();
+        }
+        let q = Query::new(&query[..D], q_scale).unwrap();
+        let window = GeoWindow {
+            centre: gp(30.0, 120.0),
+            radius_m: 500.0,
+        };
+        let windows = [None, Some(WindowTest::new(&window).unwrap())];
+        for w in &windows {
+            let want: TopK<7> = scan(&t, &q, w.as_ref());
+            let all: TopK<64> = scan(&t, &q, w.as_ref());
+            for (name, run) in variants::<RamTable<64, D>, 7>() {
+                assert_eq!(
+                    run(&t, &q, w.as_ref()),
+                    want,
+                    "{name}, D {D}, {} rows",
+                    rows.len()
+                );
+            }
+            for (name, run) in variants::<RamTable<64, D>, 64>() {
+                assert_eq!(
+                    run(&t, &q, w.as_ref()),
+                    all,
+                    "{name}, D {D}, {} rows",
+                    rows.len()
+                );
+            }
+        }
+    }
+
+    /// Codes with their extremes (-128 too, which a quantizer never writes but a
+    /// received query may hold) over-represented.
+    fn codes(len: usize) -> impl proptest::strategy::Strategy<Value = std::vec::Vec<i8>> {
+        use proptest::prelude::*;
+        proptest::collection::vec(
+            prop_oneof![4 => any::<i8>(), 1 => Just(-128i8), 1 => Just(127i8), 1 => Just(0i8)],
+            len,
+        )
+    }
+
+    fn rows(
+        max: usize,
+    ) -> impl proptest::strategy::Strategy<Value = std::vec::Vec<(std::vec::Vec<i8>, f32, (i32, i32))>>
+    {
+        use proptest::prelude::*;
+        // 300 components; each table takes its first D. Offsets of up to ~1 km in e7
+        // degrees, so the 500 m window keeps some. Few distinct scales: many ties.
+        let row = (
+            codes(300),
+            prop_oneof![Just(1.0f32), 0.0f32..2.0],
+            (-90_000i32..90_000, -90_000i32..90_000),
+        );
+        proptest::collection::vec(row, 0..=max)
+    }
+
+    #[test]
+    fn every_scan_variant_on_extremes_and_ties() {
+        // All -128 against all -128 (the largest dot) and all 127, equal rows (ties).
+        let rows: std::vec::Vec<_> = (0..20)
+            .map(|i| {
+                (
+                    std::vec![if i % 3 == 0 { -128 } else { 127 }; 300],
+                    1.0,
+                    (i * 100, 0),
+                )
+            })
+            .collect();
+        for q in [-128i8, 127, 0] {
+            let query = std::vec![q; 300];
+            check_all::<1>(&rows, &query, 1.0);
+            check_all::<64>(&rows, &query, 1.0);
+            check_all::<300>(&rows, &query, 0.5);
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: if cfg!(miri) { 2 } else { 64 },
+            ..Default::default()
+        })]
+        /// Lengths around 16-, 32- and 64-byte vectors, and the CEUSP-like 300.
+        #[test]
+        fn every_scan_variant_matches_the_baseline(
+            rows in rows(64),
+            query in codes(300),
+            q_scale in 0.0f32..3.0,
+        ) {
+            check_all::<1>(&rows, &query, q_scale);
+            check_all::<15>(&rows, &query, q_scale);
+            check_all::<16>(&rows, &query, q_scale);
+            check_all::<17>(&rows, &query, q_scale);
+            check_all::<31>(&rows, &query, q_scale);
+            check_all::<33>(&rows, &query, q_scale);
+            check_all::<63>(&rows, &query, q_scale);
+            check_all::<64>(&rows, &query, q_scale);
+            check_all::<65>(&rows, &query, q_scale);
+            check_all::<300>(&rows, &query, q_scale);
+        }
     }
 }

@@ -87,6 +87,23 @@ fn scalar(table: &[u8; 256], bytes: &mut [u8]) {
     }
 }
 
+/// A build of [`lookup`].
+#[cfg(test)]
+type Lookup = fn(&[u8; 256], &mut [u8]);
+
+/// Every build of [`lookup`] this CPU runs, by [`variant`]'s names, the scalar baseline
+/// first: what the tests compare with the baseline (dispatch alone runs only the widest).
+#[cfg(test)]
+fn variants() -> Vec<(&'static str, Lookup)> {
+    #[allow(unused_mut)]
+    let mut v: Vec<(&'static str, Lookup)> = vec![("scalar", scalar)];
+    #[cfg(target_arch = "x86_64")]
+    if vbmi::available() {
+        v.push(("avx512vbmi", vbmi::lookup));
+    }
+    v
+}
+
 // The AVX-512 intrinsics are stable since Rust 1.89, past the core's MSRV (1.81) but not
 // the `tract` feature's: tract-core itself needs 1.91.
 #[cfg(target_arch = "x86_64")]
@@ -155,5 +172,81 @@ mod tests {
             .eval(&EvalContext::out_of_plan(), tvec!(x.into()))
             .unwrap();
         assert_eq!(y[0].datum_type(), i8::datum_type());
+    }
+
+    /// The variants a CPU with these features must run, asked independently of
+    /// [`variants`] (so a detection bug there cannot hide one).
+    fn expected_variants() -> Vec<&'static str> {
+        let mut v = vec!["scalar"];
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512vbmi") && std::is_x86_feature_detected!("avx512bw")
+        {
+            v.push("avx512vbmi");
+        }
+        v
+    }
+
+    #[test]
+    fn variants_are_the_cpus() {
+        let names: Vec<_> = variants().iter().map(|v| v.0).collect();
+        println!("NativeLut variants run on this CPU: {names:?}");
+        assert_eq!(names, expected_variants());
+        assert_eq!(names.last(), Some(&variant()), "dispatch picks the widest");
+    }
+
+    /// Lengths around the 64-byte chunk: 0, 1, one lane short and over, several chunks.
+    const AWKWARD: [usize; 10] = [0, 1, 2, 63, 64, 65, 127, 128, 129, 257];
+
+    /// Every variant against the scalar baseline, byte for byte, on the table and bytes
+    /// given, at every awkward length and from an unaligned start.
+    fn check_all(table: &[u8; 256], bytes: &[u8]) {
+        let mut want = bytes.to_vec();
+        scalar(table, &mut want);
+        for (name, run) in variants() {
+            for skip in [0, 1] {
+                let Some(tail) = bytes.get(skip..) else {
+                    continue;
+                };
+                let mut got = tail.to_vec();
+                run(table, &mut got);
+                assert_eq!(
+                    got,
+                    want[skip..],
+                    "{name}, {} bytes from offset {skip}",
+                    tail.len()
+                );
+            }
+            for &len in AWKWARD.iter().filter(|&&l| l <= bytes.len()) {
+                let mut got = bytes[..len].to_vec();
+                run(table, &mut got);
+                assert_eq!(got, want[..len], "{name}, {len} bytes");
+            }
+        }
+    }
+
+    #[test]
+    fn every_variant_sees_every_byte() {
+        // All 256 indices (each half of the table, the blend's top bit) in one chunk
+        // order, then reversed, with an identity, a constant and a scrambling table.
+        let all: Vec<u8> = (0..=255u8).chain((0..=255u8).rev()).collect();
+        let scramble: [u8; 256] = core::array::from_fn(|i| (i as u8).wrapping_mul(167) ^ 0x5a);
+        for table in [core::array::from_fn(|i| i as u8), [0x80; 256], scramble] {
+            check_all(&table, &all);
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: if cfg!(miri) { 4 } else { 256 },
+            ..Default::default()
+        })]
+        #[test]
+        fn every_variant_matches_the_baseline(
+            table in proptest::collection::vec(proptest::prelude::any::<u8>(), 256),
+            bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..700),
+        ) {
+            let table: [u8; 256] = table.try_into().unwrap();
+            check_all(&table, &bytes);
+        }
     }
 }

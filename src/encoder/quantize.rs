@@ -102,6 +102,35 @@ fn quantize_avx2(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
     quantize(xs, scale, zero_point, ys)
 }
 
+/// A build of [`quantize_i8`].
+#[cfg(test)]
+type Quantize = fn(&[f32], f32, i8, &mut [i8]);
+
+/// Every build of [`quantize_i8`] this CPU runs, the baseline first (SSE2 on x86-64, NEON
+/// on aarch64): what the tests compare with the baseline (dispatch runs only the widest).
+#[cfg(test)]
+fn variants() -> Vec<(&'static str, Quantize)> {
+    #[allow(unused_mut)]
+    let mut v: Vec<(&'static str, Quantize)> =
+        vec![("baseline", |xs, s, zp, ys| quantize(xs, s, zp, ys))];
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: listed only where the CPU has AVX2.
+            v.push(("avx2", |xs, s, zp, ys| unsafe {
+                quantize_avx2(xs, s, zp, ys)
+            }));
+        }
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: listed only where the CPU has AVX-512F.
+            v.push(("avx512f", |xs, s, zp, ys| unsafe {
+                quantize_avx512(xs, s, zp, ys)
+            }));
+        }
+    }
+    v
+}
+
 #[inline(always)]
 fn quantize(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
     let zp = zero_point as i32;
@@ -145,5 +174,129 @@ mod tests {
         ];
         quantize_i8(&odd, 1.0, 5, &mut y);
         assert_eq!(y, [5, 127, -128, 127, -128]);
+    }
+
+    /// The variants a CPU with these features must run, asked independently of
+    /// [`variants`].
+    fn expected_variants() -> Vec<&'static str> {
+        #[allow(unused_mut)]
+        let mut v = vec!["baseline"];
+        #[cfg(target_arch = "x86_64")]
+        for (feature, name) in [
+            (std::is_x86_feature_detected!("avx2"), "avx2"),
+            (std::is_x86_feature_detected!("avx512f"), "avx512f"),
+        ] {
+            if feature {
+                v.push(name);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn variants_are_the_cpus() {
+        let names: Vec<_> = variants().iter().map(|v| v.0).collect();
+        println!("NativeQuantizeI8 variants run on this CPU: {names:?}");
+        assert_eq!(names, expected_variants());
+    }
+
+    /// Lengths around 4-, 8- and 16-lane vectors (and their unrolled pairs).
+    const AWKWARD: [usize; 17] = [0, 1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 64, 65];
+
+    /// Every variant against the baseline, integer for integer, over `xs` and each
+    /// awkward prefix of it; `ys` one longer, so the element past `xs` must stay as it was.
+    fn check_all(xs: &[f32], scale: f32, zp: i8) {
+        let mut want = vec![0x55i8; xs.len() + 1];
+        quantize(xs, scale, zp, &mut want);
+        assert_eq!(want[xs.len()], 0x55);
+        for (name, run) in variants() {
+            let mut got = vec![0x55i8; xs.len() + 1];
+            run(xs, scale, zp, &mut got);
+            assert_eq!(
+                got,
+                want,
+                "{name}: {} elements, scale {scale:e}, zp {zp}",
+                xs.len()
+            );
+            for &len in AWKWARD.iter().filter(|&&l| l <= xs.len()) {
+                // Also the shorter of two slices bounds the work: here `ys`.
+                let mut got = vec![0x55i8; len];
+                run(xs, scale, zp, &mut got);
+                assert_eq!(
+                    got,
+                    want[..len],
+                    "{name}: {len} outputs, scale {scale:e}, zp {zp}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_variant_on_ties_and_extremes() {
+        let mut xs: Vec<f32> = (-300..300).map(|i| i as f32 * 0.5).collect();
+        xs.extend([
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE / 4.0, // subnormal
+            0.0,
+            -0.0,
+            127.5,
+            -128.5,
+            126.5,
+            -127.5,
+            2e9,
+            -2e9,
+            0.49999997,
+            -0.49999997,
+        ]);
+        for (scale, zp) in [
+            (1.0, 0),
+            (1.0, 127),
+            (1.0, -128),
+            (21.388988, -5),
+            (1e30, 1),
+            (1e-30, -1),
+        ] {
+            check_all(&xs, scale, zp);
+        }
+    }
+
+    /// Any f32 at all: every class (NaN, ±∞, subnormals, ±0) turns up.
+    fn any_f32() -> impl proptest::strategy::Strategy<Value = f32> {
+        use proptest::prelude::*;
+        prop_oneof![
+            4 => -300.0f32..300.0,
+            1 => proptest::num::f32::ANY,
+            // Exact halves: the ties.
+            1 => (-600i32..600).prop_map(|i| i as f32 * 0.5),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: if cfg!(miri) { 4 } else { 256 },
+            ..Default::default()
+        })]
+        #[test]
+        fn every_variant_matches_the_baseline(
+            xs in proptest::collection::vec(any_f32(), 0..200),
+            scale in proptest::prop_oneof![0.001f32..100.0, proptest::num::f32::POSITIVE | proptest::num::f32::NORMAL],
+            zp in proptest::prelude::any::<i8>(),
+        ) {
+            check_all(&xs, scale, zp);
+            // And tract's own integers wherever its i32 cannot overflow.
+            let mut ys = vec![0i8; xs.len()];
+            quantize_i8(&xs, scale, zp, &mut ys);
+            for (x, y) in xs.iter().zip(&ys) {
+                if (x * scale).abs() < 1e9 {
+                    proptest::prop_assert_eq!(*y, quantize_linear_f32_i8(*x, scale, zp as i32), "x {} scale {}", x, scale);
+                }
+            }
+        }
     }
 }

@@ -242,6 +242,52 @@ fn image_avx2(g: &Geometry, s: Slices, out: &mut [f32]) {
     image::<true>(g, s, out)
 }
 
+/// A build of the kernel over checked slices: geometry, input, weights, bias, output.
+#[cfg(test)]
+type Image = fn(&Geometry, &[f32], &[f32], &[f32], &mut [f32]);
+
+/// Every build of [`nhwc`]'s kernel this CPU runs, by [`variant`]'s names, with whether
+/// it fuses multiply-adds, the baseline first: what the tests compare with the baseline
+/// (dispatch runs only the widest). Each panics on slices not sized for the geometry.
+#[cfg(test)]
+fn variants() -> Vec<(&'static str, bool, Image)> {
+    fn sized<'a>(
+        g: &Geometry,
+        x: &'a [f32],
+        w: &'a [f32],
+        b: &'a [f32],
+        out: &[f32],
+    ) -> Slices<'a> {
+        assert_eq!(Some(x.len()), g.input_len());
+        assert_eq!(Some(w.len()), g.weights_len());
+        assert_eq!(b.len(), g.c);
+        assert_eq!(Some(out.len()), g.output_len());
+        Slices { x, w, b }
+    }
+    const FUSED: bool = cfg!(target_arch = "aarch64");
+    let baseline = if FUSED { "neon+fma" } else { "baseline" };
+    #[allow(unused_mut)]
+    let mut v: Vec<(&'static str, bool, Image)> = vec![(baseline, FUSED, |g, x, w, b, out| {
+        image::<FUSED>(g, sized(g, x, w, b, out), out)
+    })];
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: listed only where the CPU has AVX2 and FMA; slices sized above.
+            v.push(("avx2+fma", true, |g, x, w, b, out| unsafe {
+                image_avx2(g, sized(g, x, w, b, out), out)
+            }));
+        }
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: listed only where the CPU has AVX-512F; slices sized above.
+            v.push(("avx512f", true, |g, x, w, b, out| unsafe {
+                image_avx512(g, sized(g, x, w, b, out), out)
+            }));
+        }
+    }
+    v
+}
+
 /// Pixels per block on an interior row: each weight vector is loaded once for four.
 const PIXELS: usize = 4;
 
@@ -441,5 +487,203 @@ mod tests {
         assert_eq!(t[3 * 5 + 2], x[2 * 20 + 5]);
         channels_first(3, 20, &t, &mut back);
         assert_eq!(back, x);
+    }
+
+    /// The variants a CPU with these features must run, asked independently of
+    /// [`variants`].
+    fn expected_variants() -> Vec<&'static str> {
+        #[allow(unused_mut)]
+        let mut v = vec![if cfg!(target_arch = "aarch64") {
+            "neon+fma"
+        } else {
+            "baseline"
+        }];
+        #[cfg(target_arch = "x86_64")]
+        for (feature, name) in [
+            (
+                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"),
+                "avx2+fma",
+            ),
+            (std::is_x86_feature_detected!("avx512f"), "avx512f"),
+        ] {
+            if feature {
+                v.push(name);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn variants_are_the_cpus() {
+        let names: Vec<_> = variants().iter().map(|v| v.0).collect();
+        println!("depthwise kernel variants run on this CPU: {names:?}");
+        assert_eq!(names, expected_variants());
+        assert_eq!(names.last(), Some(&variant()), "dispatch picks the widest");
+    }
+
+    /// The definition in the kernel's own order: the bias, then the taps inside the image
+    /// row by row, each added with one rounding (`fused`) or two. Every build must give
+    /// these very bits: no build reorders the sum, only the lanes differ. Also returns
+    /// `|bias| + Σ |w·x|` per output, for the rounding bound between fused and not.
+    fn in_kernel_order(
+        g: &Geometry,
+        x: &[f32],
+        w: &[f32],
+        b: &[f32],
+        fused: bool,
+    ) -> (Vec<f32>, Vec<f64>) {
+        let mut out = vec![0f32; g.output_len().unwrap()];
+        let mut mass = vec![0f64; out.len()];
+        for oy in 0..g.out_h {
+            for ox in 0..g.out_w {
+                for c in 0..g.c {
+                    let (mut acc, mut m) = (b[c], b[c].abs() as f64);
+                    for ty in 0..g.kh {
+                        for tx in 0..g.kw {
+                            let iy = oy as isize + ty as isize - g.pad_top as isize;
+                            let ix = ox as isize + tx as isize - g.pad_left as isize;
+                            if (0..g.h as isize).contains(&iy) && (0..g.w as isize).contains(&ix) {
+                                let xv = x[(iy as usize * g.w + ix as usize) * g.c + c];
+                                let wv = w[(ty * g.kw + tx) * g.c + c];
+                                acc = if fused {
+                                    wv.mul_add(xv, acc)
+                                } else {
+                                    wv * xv + acc
+                                };
+                                m += (wv as f64 * xv as f64).abs();
+                            }
+                        }
+                    }
+                    out[(oy * g.out_w + ox) * g.c + c] = acc;
+                    mass[(oy * g.out_w + ox) * g.c + c] = m;
+                }
+            }
+        }
+        (out, mass)
+    }
+
+    /// Same bits, any NaN matching any NaN (payloads are not specified).
+    fn same(a: f32, b: f32) -> bool {
+        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    /// Every variant on one case: bit for bit the definition in its order with its own
+    /// fusion; and the fused builds within the rounding bound of the unfused baseline.
+    ///
+    /// The bound: a sum of n terms (bias and taps) each rounded once or twice per step is
+    /// within γ_n·Σ|terms| of the exact sum (γ_n = n·u / (1 − n·u), u = 2⁻²⁴; Higham,
+    /// *Accuracy and Stability*, §3.1), so two such sums are within 2·γ_(2n) of each
+    /// other (2n: the unfused one rounds twice per term).
+    fn check_all(g: &Geometry, x: &[f32], w: &[f32], b: &[f32]) -> Vec<&'static str> {
+        let (fused, mass) = in_kernel_order(g, x, w, b, true);
+        let (unfused, _) = in_kernel_order(g, x, w, b, false);
+        let mut ran = Vec::new();
+        for (name, fma, run) in variants() {
+            let mut out = vec![f32::from_bits(0x7fc0_dead); g.output_len().unwrap()];
+            run(g, x, w, b, &mut out);
+            let want = if fma { &fused } else { &unfused };
+            for (i, (&got, &want)) in out.iter().zip(want).enumerate() {
+                assert!(
+                    same(got, want),
+                    "{name} {g:?}: output {i} is {got:e}, the definition {want:e}"
+                );
+            }
+            ran.push(name);
+        }
+        let n = (g.kh * g.kw + 1) as f64 * 2.0;
+        let u = f64::powi(2.0, -24);
+        let gamma = n * u / (1.0 - n * u);
+        for ((&f, &nf), &m) in fused.iter().zip(&unfused).zip(&mass) {
+            if f.is_finite() && nf.is_finite() && m.is_finite() {
+                let d = (f as f64 - nf as f64).abs();
+                assert!(
+                    d <= 2.0 * gamma * m + f64::from(f32::from_bits(1)),
+                    "fused {f:e} unfused {nf:e}: {d:e} > 2γ·{m:e}"
+                );
+            }
+        }
+        ran
+    }
+
+    /// Values from a seed: mostly in [-1, 1); with `extremes`, also ±0, subnormals,
+    /// values whose products overflow, ±∞ and NaN.
+    fn values(n: usize, seed: u64, extremes: bool) -> Vec<f32> {
+        let mut s = seed | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                let unit = (s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0;
+                if !extremes {
+                    return unit;
+                }
+                match s % 16 {
+                    0 => -0.0,
+                    1 => unit * f32::MIN_POSITIVE, // subnormal
+                    2 => unit * 3e38,
+                    3 => f32::INFINITY,
+                    4 => f32::NAN,
+                    5 => unit * 1e20,
+                    _ => unit,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_variant_on_every_border_case() {
+        // The border cases above, plus channel counts one off each lane block.
+        let cases = [
+            (40, 10, 12, (7, 7), (3, 3), (3, 3)),
+            (320, 5, 5, (7, 7), (3, 3), (3, 3)),
+            (27, 9, 3, (7, 7), (3, 3), (3, 3)),
+            (5, 1, 1, (7, 7), (3, 3), (3, 3)),
+            (24, 8, 11, (3, 5), (0, 2), (1, 3)),
+            (17, 6, 6, (3, 3), (0, 0), (0, 0)),
+            (9, 4, 4, (2, 2), (5, 0), (0, 6)),
+            (1, 3, 9, (1, 1), (0, 0), (0, 0)),
+            (7, 2, 13, (1, 7), (0, 0), (3, 3)),
+            (15, 5, 8, (3, 3), (1, 1), (1, 1)),
+            (16, 5, 8, (3, 3), (1, 1), (1, 1)),
+            (33, 3, 4, (7, 7), (3, 3), (3, 3)),
+        ];
+        let shrink = if cfg!(miri) { 8 } else { 1 };
+        for (i, &(c, h, w, k, py, px)) in cases.iter().enumerate() {
+            let c = (c / shrink).max(1);
+            let g = Geometry::new(c, h, w, k, py, px).unwrap();
+            for extremes in [false, true] {
+                let seed = 1 + i as u64 * 3 + extremes as u64;
+                let x = values(g.input_len().unwrap(), seed, extremes);
+                let wt = values(g.weights_len().unwrap(), seed + 100, extremes);
+                let b = values(c, seed + 200, extremes);
+                let ran = check_all(&g, &x, &wt, &b);
+                assert_eq!(ran, expected_variants());
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: if cfg!(miri) { 3 } else { 256 },
+            ..Default::default()
+        })]
+        #[test]
+        fn every_variant_matches_the_baseline(
+            c in proptest::prop_oneof![1usize..=40, proptest::sample::select(vec![1usize, 7, 8, 9, 15, 16, 17, 23, 24, 25, 31, 32, 33])],
+            (h, w) in (1usize..=12, 1usize..=12),
+            (kh, kw) in (1usize..=7, 1usize..=7),
+            pads in proptest::array::uniform4(0usize..=7),
+            seed in proptest::prelude::any::<u64>(),
+            extremes in proptest::prelude::any::<bool>(),
+        ) {
+            let Some(g) = Geometry::new(c, h, w, (kh, kw), (pads[0], pads[1]), (pads[2], pads[3])) else {
+                return Ok(());
+            };
+            let x = values(g.input_len().unwrap(), seed, extremes);
+            let wt = values(g.weights_len().unwrap(), seed ^ 0x9e37_79b9, extremes);
+            let b = values(c, seed ^ 0x7f4a_7c15, extremes);
+            check_all(&g, &x, &wt, &b);
+        }
     }
 }
