@@ -158,6 +158,9 @@ pub enum EncoderError {
     },
     /// Running the model failed.
     Run(String),
+    /// tract's codegen passes are not the ones the graph rewrites are placed among (another
+    /// tract version); [`Rewrites::NONE`] loads without them.
+    TractPasses(rewrite::PassListMismatch),
     /// The frame could not be rectified from its pose.
     Rectify {
         /// The frame, when known.
@@ -231,6 +234,7 @@ impl fmt::Display for EncoderError {
                 )
             }
             EncoderError::Run(m) => write!(f, "encoder run failed: {m}"),
+            EncoderError::TractPasses(m) => write!(f, "cannot rewrite the model: {m}"),
             EncoderError::Rectify {
                 path: Some(p),
                 error,
@@ -258,6 +262,7 @@ impl crate::Error for EncoderError {
             EncoderError::UnsupportedImage(_) | EncoderError::Model { .. } => {
                 ErrorKind::Unsupported
             }
+            EncoderError::TractPasses(_) => ErrorKind::Unsupported,
             EncoderError::InputShape { .. } | EncoderError::OutputShape { .. } => {
                 ErrorKind::DimensionMismatch
             }
@@ -389,7 +394,10 @@ impl Encoder {
             .set_input_fact(0, f32::fact([batch, 3, s, s]).into())
             .map_err(model_err)?;
         let typed = model.into_typed().map_err(model_err)?;
-        let (typed, applied) = rewrite::into_optimized(typed, rewrites).map_err(model_err)?;
+        let (typed, applied) = rewrite::into_optimized(typed, rewrites).map_err(|e| {
+            e.downcast()
+                .map_or_else(model_err, EncoderError::TractPasses)
+        })?;
         let out = typed.output_fact(0).map_err(model_err)?;
         let dims: Vec<Option<i64>> = out.shape.iter().map(|d| d.to_i64().ok()).collect();
         if dims != [Some(batch as i64), Some(c.descriptor_dim as i64)] {

@@ -102,15 +102,27 @@ pub struct Applied {
 /// what `TypedModel::into_optimized` does, with our passes placed just before tract's own
 /// axis merge (before `EinSum` and `Conv` are lowered; a declutter pass would fold the
 /// reshapes back).
-pub fn into_optimized(
+///
+/// Fails with a [`PassListMismatch`] (inside the `TractError`) when tract's codegen
+/// passes are not [`TRACT_CODEGEN_PASSES`] and a rewrite is on: ours would land between
+/// other passes than the ones they were placed and measured for.
+pub fn into_optimized(model: TypedModel, rewrites: Rewrites) -> TractResult<(TypedModel, Applied)> {
+    optimize_with(model, rewrites, Optimizer::codegen())
+}
+
+/// [`into_optimized`] with `codegen` for tract's codegen passes.
+fn optimize_with(
     mut model: TypedModel,
     rewrites: Rewrites,
+    mut codegen: Optimizer,
 ) -> TractResult<(TypedModel, Applied)> {
+    if rewrites != Rewrites::NONE {
+        check_codegen_passes(&pass_names(&codegen))?;
+    }
     model.declutter()?;
-    let mut codegen = Optimizer::codegen();
     // tract's codegen passes; ours go in before its axis merge (index 1), except the
     // last one, which goes after its fusions.
-    const TRACT_PASSES: usize = 6;
+    const TRACT_PASSES: usize = TRACT_CODEGEN_PASSES.len();
     let mut added = 0;
     let mut add_at = |on: bool, rule: Rule, last: bool| {
         let pass = RulePass {
@@ -149,6 +161,65 @@ pub fn into_optimized(
         native_lut: lut.load(Ordering::Relaxed),
     };
     Ok((model, applied))
+}
+
+/// tract's codegen passes, by name ([`pass_names`]), that [`into_optimized`] places ours
+/// among (tract 0.23.10): ours go in after constant propagation (index 0) and after the
+/// fusions (the last).
+pub const TRACT_CODEGEN_PASSES: [&str; 6] = [
+    "PropConst",
+    "MergeConsecutiveSameRoleAxes",
+    "codegen",
+    "declutter",
+    "PushSplitDown",
+    "fuse",
+];
+
+/// tract's codegen passes are not [`TRACT_CODEGEN_PASSES`] (another tract version): the
+/// graph rewrites' places in the list would be wrong, so [`into_optimized`] refuses.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PassListMismatch {
+    /// The passes the rewrites are placed for.
+    pub expected: Vec<String>,
+    /// tract's passes.
+    pub found: Vec<String>,
+}
+
+impl std::fmt::Display for PassListMismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "tract's codegen passes are {:?}, the graph rewrites are placed for {:?} \
+             (tract 0.23.10); load with Rewrites::NONE or update rewrite.rs",
+            self.found, self.expected
+        )
+    }
+}
+
+impl std::error::Error for PassListMismatch {}
+
+/// The names of `optimizer`'s passes: each one's `Debug` up to any `(` (`PropConst(0)`
+/// is `PropConst`; tract's per-op passes print their name, e.g. `codegen`).
+pub fn pass_names(optimizer: &Optimizer) -> Vec<String> {
+    optimizer
+        .passes
+        .iter()
+        .map(|p| {
+            let name = format!("{p:?}");
+            name.split('(').next().unwrap_or_default().to_string()
+        })
+        .collect()
+}
+
+/// `Ok` when `found` is [`TRACT_CODEGEN_PASSES`].
+pub fn check_codegen_passes(found: &[String]) -> Result<(), PassListMismatch> {
+    if found.iter().map(String::as_str).eq(TRACT_CODEGEN_PASSES) {
+        return Ok(());
+    }
+    Err(PassListMismatch {
+        expected: TRACT_CODEGEN_PASSES.iter().map(|s| s.to_string()).collect(),
+        found: found.to_vec(),
+    })
 }
 
 /// One rewrite: the patch for one node, or `None` to leave the node as it is.
@@ -563,3 +634,6 @@ pub fn native_lut(model: &TypedModel, node: &TypedNode) -> TractResult<Option<Ty
     }
     replace_unary("native-lut", model, node, NativeLut { table })
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,460 @@
+//! Each rewrite rule on a tiny hand-built model, against tract's untouched result (as
+//! tract's `test-rt/suite-unit` checks its own ops): the model optimized with that rule
+//! alone and with none, run on random inputs; and the rule applied by itself to the
+//! decluttered model, to show it fired on the node it is meant for. The end-to-end check
+//! on the bundled models is `host-tests/tests/pipeline_int8.rs`.
+
+use super::*;
+use crate::encoder::EncoderError;
+use crate::Error as _;
+use tract_onnx::tract_core::ops::cnn::{PaddingSpec, PoolSpec};
+use tract_onnx::tract_core::ops::quant::{lookup_table, quantize_linear_i8};
+
+/// Only the rewrite `set` turns on.
+fn only(set: fn(&mut Rewrites)) -> Rewrites {
+    let mut r = Rewrites::NONE;
+    set(&mut r);
+    r
+}
+
+/// `model` optimized with `rewrites`, with what they changed.
+fn optimized(model: &TypedModel, rewrites: Rewrites) -> (TypedModel, Applied) {
+    into_optimized(model.clone(), rewrites).unwrap()
+}
+
+/// The first output of `model` on `input`.
+fn run(model: &TypedModel, input: &Tensor) -> Tensor {
+    let plan = model.clone().into_runnable().unwrap();
+    plan.run(tvec!(input.clone().into_tvalue())).unwrap()[0]
+        .clone()
+        .into_tensor()
+}
+
+/// A tensor of `shape` from a seed: `f32` in `[-range, range)`.
+fn random(shape: &[usize], seed: u64, range: f32) -> Tensor {
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let n = shape.iter().product();
+    let v: Vec<f32> = (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * range
+        })
+        .collect();
+    Tensor::from_shape(shape, &v).unwrap()
+}
+
+/// The source fact of a one-input model.
+fn input_shape(model: &TypedModel) -> Vec<usize> {
+    let fact = model.input_fact(0).unwrap();
+    fact.shape.as_concrete().unwrap().to_vec()
+}
+
+/// Inputs for `model`: floats in `[-range, range)`, cast to the source's type.
+fn inputs(model: &TypedModel, range: f32) -> Vec<Tensor> {
+    let dt = model.input_fact(0).unwrap().datum_type;
+    (0..8)
+        .map(|seed| {
+            let t = random(&input_shape(model), seed, range);
+            if dt == f32::datum_type() {
+                t
+            } else {
+                t.cast_to_dt(dt).unwrap().into_owned()
+            }
+        })
+        .collect()
+}
+
+/// The model with only `rule` on computes what it computes with no rule, to the bit
+/// (`tolerance` 0) or within `tolerance` per element, and the rule fired `fired` times.
+fn against_stock(
+    model: &TypedModel,
+    rule: Rewrites,
+    count: fn(&Applied) -> usize,
+    fired: usize,
+    range: f32,
+    tolerance: f32,
+) -> TypedModel {
+    let (stock, none) = optimized(model, Rewrites::NONE);
+    assert_eq!(none, Applied::default());
+    let (ours, applied) = optimized(model, rule);
+    assert_eq!(count(&applied), fired, "{applied:?}");
+    for input in inputs(model, range) {
+        let (want, got) = (run(&stock, &input), run(&ours, &input));
+        assert_eq!(want.datum_type(), got.datum_type());
+        assert_eq!(want.shape(), got.shape());
+        if tolerance == 0.0 {
+            assert_eq!(want, got, "{applied:?}");
+        } else {
+            let (w, g) = (
+                want.to_plain_array_view::<f32>().unwrap(),
+                got.to_plain_array_view::<f32>().unwrap(),
+            );
+            let worst = w
+                .iter()
+                .zip(g.iter())
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst <= tolerance, "max |Δ| {worst} > {tolerance}");
+        }
+    }
+    ours
+}
+
+/// Applies `rule` by itself, once, to the decluttered `model` (where [`into_optimized`]
+/// runs it): it must patch `target` (a node of the decluttered model, by operator) and
+/// leave the results as they were. Returns the patched model.
+fn rule_alone(
+    model: &TypedModel,
+    rule: Rule,
+    target: fn(&TypedNode) -> bool,
+    range: f32,
+    tolerance: f32,
+) -> TypedModel {
+    let mut decluttered = model.clone();
+    decluttered.declutter().unwrap();
+    let node = decluttered
+        .nodes()
+        .iter()
+        .find(|n| target(n))
+        .unwrap_or_else(|| panic!("no target node in {decluttered}"));
+    let patch = rule(&decluttered, node)
+        .unwrap()
+        .unwrap_or_else(|| panic!("the rule left {node}"));
+    let mut patched = decluttered.clone();
+    patch.apply(&mut patched).unwrap();
+    // The node, as it was, is gone (a rule may reuse its name for the new op).
+    let same =
+        |n: &TypedNode| n.name == node.name && format!("{:?}", n.op) == format!("{:?}", node.op);
+    assert!(!patched.nodes().iter().any(same), "{node} still there");
+    for input in inputs(model, range) {
+        let (want, got) = (run(&decluttered, &input), run(&patched, &input));
+        if tolerance == 0.0 {
+            assert_eq!(want, got);
+        } else {
+            want.close_enough(&got, Approximation::Approximate).unwrap();
+        }
+    }
+    patched
+}
+
+/// A quantized 1×1 convolution over `N×C×H×W` i8 (what ONNX `QLinearConv` becomes),
+/// behind a float quantizer: `f32 [1,3,h,w] → QuantizeLinear → QLinearConv → i8 [1,5,h,w]`.
+fn quantized_pointwise(h: usize, w: usize) -> TypedModel {
+    let (ci, co) = (3, 5);
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, ci, h, w])).unwrap();
+    let q = m
+        .wire_node("quantize", quantize_linear_i8(20.0, -3), &[x])
+        .unwrap()[0];
+    let k: Vec<i8> = (0..co * ci).map(|i| ((i * 37) % 255) as i8).collect();
+    let k = m
+        .add_const("k", Tensor::from_shape(&[co, ci, 1, 1], &k).unwrap())
+        .unwrap();
+    let b = m
+        .add_const("b", tensor1(&[5i32, -7, 0, 100, -300]))
+        .unwrap();
+    let mut wires = vec![q, k, b];
+    for (name, t) in [
+        ("x0", tensor0(-3i32)),
+        ("x_scale", tensor0(0.05f32)),
+        ("k0", tensor0(1i32)),
+        ("k_scale", tensor0(0.02f32)),
+        ("y0", tensor0(2i32)),
+        ("y_scale", tensor0(0.03f32)),
+    ] {
+        wires.push(m.add_const(name, t).unwrap());
+    }
+    let conv = Conv {
+        pool_spec: PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: tvec![1, 1],
+            padding: PaddingSpec::Valid,
+            dilations: None,
+            strides: None,
+            input_channels: ci,
+            output_channels: co,
+        },
+        kernel_fmt: KernelFormat::OIHW,
+        group: 1,
+        q_params: Some(i8::datum_type()),
+    };
+    let y = m.wire_node("conv", conv, &wires).unwrap();
+    m.select_output_outlets(&y).unwrap();
+    m
+}
+
+/// A float depthwise `k×k` "same" convolution over `1×C×H×W` (ConvNeXt's 7×7).
+fn depthwise(c: usize, h: usize, w: usize, k: usize) -> TypedModel {
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, c, h, w])).unwrap();
+    let kernel = m.add_const("k", random(&[c, 1, k, k], 99, 0.5)).unwrap();
+    let bias = m.add_const("b", random(&[c], 98, 1.0)).unwrap();
+    let p = k / 2;
+    let conv = Conv {
+        pool_spec: PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: tvec![k, k],
+            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
+            dilations: None,
+            strides: None,
+            input_channels: c,
+            output_channels: c,
+        },
+        kernel_fmt: KernelFormat::OIHW,
+        group: c,
+        q_params: None,
+    };
+    let y = m.wire_node("dwconv", conv, &[x, kernel, bias]).unwrap();
+    m.select_output_outlets(&y).unwrap();
+    m
+}
+
+/// A max over `axis` of a float `shape` (the RCA branches' pools, as ONNX `ReduceMax`).
+fn max_over(shape: &[usize], axis: usize) -> TypedModel {
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact(shape)).unwrap();
+    let reduce = Reduce {
+        axes: tvec![axis],
+        reducer: Reducer::Max,
+    };
+    let y = m.wire_node("max", reduce, &[x]).unwrap();
+    m.select_output_outlets(&y).unwrap();
+    m
+}
+
+/// A float quantizer alone: `f32 [2,3,37] → i8`.
+fn quantizer() -> TypedModel {
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([2, 3, 37])).unwrap();
+    let y = m
+        .wire_node("quantize", quantize_linear_i8(21.388988, -5), &[x])
+        .unwrap();
+    m.select_output_outlets(&y).unwrap();
+    m
+}
+
+/// A byte table over i8 (what tract folds an int8 GELU into): `i8 [3,100] → i8`.
+fn lut() -> TypedModel {
+    let table: Vec<u8> = (0..=255u8).map(|i| i.wrapping_mul(167) ^ 0x5a).collect();
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", i8::fact([3, 100])).unwrap();
+    let op = lookup_table(tract_onnx::prelude::tract_linalg::routines::lut_u8(&table).unwrap());
+    let y = m.wire_node("gelu", op, &[x]).unwrap();
+    m.select_output_outlets(&y).unwrap();
+    m
+}
+
+fn has<O: Op>(m: &TypedModel) -> usize {
+    m.nodes().iter().filter(|n| n.op_is::<O>()).count()
+}
+
+fn is_quantized_einsum(n: &TypedNode) -> bool {
+    n.op_as::<EinSum>().is_some_and(|e| e.q_params.is_some())
+}
+
+fn is_conv(n: &TypedNode) -> bool {
+    n.op_is::<Conv>()
+}
+
+fn is_max(n: &TypedNode) -> bool {
+    n.op_is::<Reduce>()
+}
+
+fn is_element_wise<O: ElementWiseMiniOp>(n: &TypedNode) -> bool {
+    n.op_as::<ElementWiseOp>()
+        .is_some_and(|op| op.0.downcast_ref::<O>().is_some())
+}
+
+#[test]
+fn merge_quantized_spatial_axes_on_a_quantized_pointwise_conv() {
+    let model = quantized_pointwise(4, 6);
+    let rule = only(|r| r.merge_quantized_spatial_axes = true);
+    against_stock(&model, rule, |a| a.merged_quantized_einsums, 1, 8.0, 0.0);
+    let patched = rule_alone(
+        &model,
+        merge_quantized_spatial_axes,
+        is_quantized_einsum,
+        8.0,
+        0.0,
+    );
+    // One einsum, now over H·W = 24 between the two reshapes.
+    let einsum = patched
+        .nodes()
+        .iter()
+        .find(|n| is_quantized_einsum(n))
+        .unwrap();
+    let shape = &patched.outlet_fact(einsum.id.into()).unwrap().shape;
+    assert_eq!(shape.as_concrete(), Some(&[1, 5, 24][..]), "{patched}");
+    // A single row, or a float einsum: nothing to merge.
+    let mut one_row = quantized_pointwise(1, 6);
+    one_row.declutter().unwrap();
+    let einsum = one_row
+        .nodes()
+        .iter()
+        .find(|n| is_quantized_einsum(n))
+        .unwrap();
+    assert!(merge_quantized_spatial_axes(&one_row, einsum)
+        .unwrap()
+        .is_none());
+}
+
+#[test]
+fn depthwise_channels_last_on_a_narrow_depthwise_conv() {
+    let model = depthwise(16, 6, 7, 7);
+    let rule = only(|r| r.depthwise_channels_last = true);
+    against_stock(&model, rule, |a| a.channels_last_depthwise, 1, 1.0, 0.0);
+    let patched = rule_alone(&model, depthwise_channels_last, is_conv, 1.0, 0.0);
+    let conv = patched.nodes().iter().find(|n| is_conv(n)).unwrap();
+    assert_eq!(
+        conv.op_as::<Conv>().unwrap().pool_spec.data_format,
+        DataFormat::NHWC
+    );
+    // A wide map stays channel-first (channels_last_pays).
+    let mut wide = depthwise(16, 6, 32, 7);
+    wide.declutter().unwrap();
+    let conv = wide.nodes().iter().find(|n| is_conv(n)).unwrap();
+    assert!(depthwise_channels_last(&wide, conv).unwrap().is_none());
+}
+
+#[test]
+fn split_slow_reduction_on_a_short_max_pool() {
+    for (shape, axis) in [([1, 5, 6, 8], 1), ([1, 5, 6, 8], 2), ([2, 16, 3, 2], 1)] {
+        let model = max_over(&shape, axis);
+        let rule = only(|r| r.split_slow_reductions = true);
+        let ours = against_stock(&model, rule, |a| a.split_reductions, 1, 100.0, 0.0);
+        assert_eq!(has::<Reduce>(&ours), 0, "{ours}");
+        let patched = rule_alone(&model, split_slow_reduction, is_max, 100.0, 0.0);
+        assert_eq!(has::<Reduce>(&patched), 0);
+    }
+    // The last axis, a long one, or a mean: left to tract.
+    for model in [max_over(&[1, 5, 6, 8], 3), max_over(&[1, 17, 6, 8], 1)] {
+        let (_, applied) = optimized(&model, Rewrites::ALL);
+        assert_eq!(applied.split_reductions, 0);
+    }
+}
+
+#[test]
+fn native_depthwise_on_a_depthwise_conv() {
+    // Channel-first (as the int8 model has them) and channel-last (as the channels-last
+    // rule leaves them), channel counts on and off the 16/8-lane blocks.
+    for (c, h, w) in [(16, 6, 7), (20, 5, 5), (9, 10, 12)] {
+        let model = depthwise(c, h, w, 7);
+        let rule = only(|r| r.native_depthwise = true);
+        // Another summation order: within float rounding of tract's.
+        let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 1.0, 1e-5);
+        assert_eq!(has::<NativeDepthwise>(&ours), 1, "{ours}");
+        rule_alone(&model, native_depthwise, is_conv, 1.0, 1e-5);
+        // Placed first, it claims the conv before the channel-last rule sees it.
+        let (all, applied) = optimized(&model, Rewrites::ALL);
+        assert_eq!(
+            (applied.native_depthwise, applied.channels_last_depthwise),
+            (1, 0)
+        );
+        assert_eq!(has::<NativeDepthwise>(&all), 1);
+    }
+}
+
+#[test]
+fn native_quantize_on_a_quantizer() {
+    // Inputs past the i8 range: saturation both ways.
+    let model = quantizer();
+    let rule = only(|r| r.native_quantize = true);
+    let ours = against_stock(&model, rule, |a| a.native_quantize, 1, 20.0, 0.0);
+    assert_eq!(has::<NativeQuantizeI8>(&ours), 1);
+    assert!(!ours.nodes().iter().any(is_element_wise::<QuantizeLinearI8>));
+    rule_alone(
+        &model,
+        native_quantize,
+        is_element_wise::<QuantizeLinearI8>,
+        20.0,
+        0.0,
+    );
+    // The quantizer in front of a quantized conv too.
+    let model = quantized_pointwise(4, 6);
+    against_stock(&model, rule, |a| a.native_quantize, 1, 8.0, 0.0);
+}
+
+#[test]
+fn native_lut_on_a_byte_table() {
+    let model = lut();
+    let rule = only(|r| r.native_lut = true);
+    // i8 inputs over their whole range.
+    let ours = against_stock(&model, rule, |a| a.native_lut, 1, 128.0, 0.0);
+    assert_eq!(has::<NativeLut>(&ours), 1);
+    assert!(!ours.nodes().iter().any(is_element_wise::<LookupTable>));
+    rule_alone(
+        &model,
+        native_lut,
+        is_element_wise::<LookupTable>,
+        128.0,
+        0.0,
+    );
+}
+
+#[test]
+fn every_exact_rule_at_once_is_still_stock() {
+    let exact = Rewrites {
+        native_depthwise: false,
+        ..Rewrites::ALL
+    };
+    for model in [
+        quantized_pointwise(4, 6),
+        depthwise(16, 6, 7, 7),
+        max_over(&[1, 5, 6, 8], 1),
+    ] {
+        let (stock, _) = optimized(&model, Rewrites::NONE);
+        let (ours, applied) = optimized(&model, exact);
+        assert_ne!(applied, Applied::default());
+        for input in inputs(&model, 8.0) {
+            assert_eq!(run(&stock, &input), run(&ours, &input), "{applied:?}");
+        }
+    }
+}
+
+#[test]
+fn tracts_codegen_passes_are_the_expected_ones() {
+    let names = pass_names(&Optimizer::codegen());
+    assert_eq!(names, TRACT_CODEGEN_PASSES);
+    assert_eq!(check_codegen_passes(&names), Ok(()));
+}
+
+#[test]
+fn another_pass_list_is_a_typed_error() {
+    let found: Vec<String> = ["PropConst", "codegen", "declutter", "fuse"]
+        .map(String::from)
+        .to_vec();
+    let err = check_codegen_passes(&found).unwrap_err();
+    assert_eq!(err.found, found);
+    assert_eq!(err.expected, TRACT_CODEGEN_PASSES);
+    let message = err.to_string();
+    assert!(
+        message.contains(r#"["PropConst", "codegen", "declutter", "fuse"]"#),
+        "{message}"
+    );
+    assert!(
+        message.contains(r#""MergeConsecutiveSameRoleAxes""#),
+        "{message}"
+    );
+    // The same order matters, not just the same names.
+    let mut swapped: Vec<String> = TRACT_CODEGEN_PASSES.map(String::from).to_vec();
+    swapped.swap(2, 3);
+    assert!(check_codegen_passes(&swapped).is_err());
+
+    // Through the optimizer: a codegen list with a pass missing is refused before any
+    // rewrite runs, as the typed error inside tract's; stock tract still optimizes.
+    let mut short = Optimizer::codegen();
+    short.passes.remove(1);
+    let e = optimize_with(lut(), Rewrites::ALL, short).unwrap_err();
+    let mismatch = e.downcast::<PassListMismatch>().unwrap();
+    assert_eq!(mismatch.found.len(), 5);
+    let mut short = Optimizer::codegen();
+    short.passes.remove(1);
+    assert!(optimize_with(lut(), Rewrites::NONE, short).is_ok());
+
+    // And as the encoder reports it.
+    let e = EncoderError::TractPasses(mismatch);
+    assert_eq!(e.kind(), crate::ErrorKind::Unsupported);
+    assert!(e.to_string().contains("placed for"), "{e}");
+}
