@@ -177,6 +177,7 @@ mod tests {
     /// The variants a CPU with these features must run, asked independently of
     /// [`variants`] (so a detection bug there cannot hide one).
     fn expected_variants() -> Vec<&'static str> {
+        #[allow(unused_mut)]
         let mut v = vec!["scalar"];
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx512vbmi") && std::is_x86_feature_detected!("avx512bw")

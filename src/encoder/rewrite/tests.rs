@@ -17,13 +17,21 @@ fn only(set: fn(&mut Rewrites)) -> Rewrites {
     r
 }
 
+/// tract's kernels as the encoder has them: set before tract first picks a kernel (no AMX
+/// int8 matmuls, which crash; and `amx_int8_kernels_are_left_out` reads the choice).
+fn as_the_encoder() {
+    crate::encoder::avoid_faulty_kernels();
+}
+
 /// `model` optimized with `rewrites`, with what they changed.
 fn optimized(model: &TypedModel, rewrites: Rewrites) -> (TypedModel, Applied) {
+    as_the_encoder();
     into_optimized(model.clone(), rewrites).unwrap()
 }
 
 /// The first output of `model` on `input`.
 fn run(model: &TypedModel, input: &Tensor) -> Tensor {
+    as_the_encoder();
     let plan = model.clone().into_runnable().unwrap();
     plan.run(tvec!(input.clone().into_tvalue())).unwrap()[0]
         .clone()
@@ -112,6 +120,7 @@ fn rule_alone(
     range: f32,
     tolerance: f32,
 ) -> TypedModel {
+    as_the_encoder();
     let mut decluttered = model.clone();
     decluttered.declutter().unwrap();
     let node = decluttered
@@ -237,6 +246,7 @@ fn quantizer() -> TypedModel {
 
 /// A byte table over i8 (what tract folds an int8 GELU into): `i8 [3,100] → i8`.
 fn lut() -> TypedModel {
+    as_the_encoder();
     let table: Vec<u8> = (0..=255u8).map(|i| i.wrapping_mul(167) ^ 0x5a).collect();
     let mut m = TypedModel::default();
     let x = m.add_source("x", i8::fact([3, 100])).unwrap();
