@@ -907,6 +907,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "40 s under Miri; safe code, covered natively")]
     fn nadir_identity_mapping() {
         let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
         let agl = 120.0;
@@ -925,6 +926,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "75 s under Miri; safe code, covered natively")]
     fn nadir_identity_warp_is_bit_exact() {
         let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
         let agl = 80.0;
@@ -942,6 +944,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "70 s under Miri; safe code, covered natively")]
     fn yaw_90_top_centre_goes_right() {
         let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
         let agl = 100.0;
@@ -1290,7 +1293,7 @@ mod tests {
         }
 
         proptest! {
-            #![proptest_config(ProptestConfig::with_cases(1024))]
+            #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 1024 }))]
 
             #[test]
             fn pixel_ground_pixel(

@@ -480,6 +480,10 @@ mod tests {
     /// The instruction-set variants the CPU picks and the baseline loop find the same
     /// matches, in the same order, with the same integer dots.
     #[test]
+    #[cfg_attr(
+        miri,
+        ignore = "60 s under Miri; every_scan_variant_on_extremes_and_ties runs there"
+    )]
     fn every_scan_variant_agrees() {
         const D: usize = 300; // not a multiple of any vector width
         let mut t: RamTable<64, D> = RamTable::new(TableMeta::new(gp(30.0, 120.0)));
@@ -643,7 +647,7 @@ mod tests {
     #[test]
     fn every_scan_variant_on_extremes_and_ties() {
         // All -128 against all -128 (the largest dot) and all 127, equal rows (ties).
-        let rows: std::vec::Vec<_> = (0..20)
+        let rows: std::vec::Vec<_> = (0..if cfg!(miri) { 4 } else { 20 })
             .map(|i| {
                 (
                     std::vec![if i % 3 == 0 { -128 } else { 127 }; 300],
@@ -662,11 +666,12 @@ mod tests {
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig {
-            cases: if cfg!(miri) { 2 } else { 64 },
+            cases: 64,
             ..Default::default()
         })]
         /// Lengths around 16-, 32- and 64-byte vectors, and the CEUSP-like 300.
         #[test]
+        #[cfg_attr(miri, ignore = "45 s a case under Miri, where only the baseline runs")]
         fn every_scan_variant_matches_the_baseline(
             rows in rows(64),
             query in codes(300),

@@ -1029,6 +1029,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "over a minute under Miri; safe code, covered natively")]
     fn tracks_noisy_fixes_rejects_outliers_loses_and_recovers() {
         let (mut raw2, mut tracked2, mut reported2) = (0.0, 0.0, 0.0);
         const SEEDS: u64 = 16;
@@ -1310,7 +1311,7 @@ mod tests {
         }
 
         proptest! {
-            #![proptest_config(ProptestConfig::with_cases(256))]
+            #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 1 } else { 256 }))]
             #[test]
             fn tracker_never_panics(frames in proptest::collection::vec(frame_in(), 1..80)) {
                 let mut t = Tracker::new(TrackerConfig::default()).unwrap();

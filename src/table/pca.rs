@@ -567,6 +567,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "minutes under Miri; safe code, covered natively")]
     fn covariance_matches_naive() {
         let (m, d) = (37, 300); // not multiples of the blocks
         let mut rng = SplitMix(5);
