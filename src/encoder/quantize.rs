@@ -284,7 +284,7 @@ mod tests {
         })]
         #[test]
         fn every_variant_matches_the_baseline(
-            xs in proptest::collection::vec(any_f32(), 0..200),
+            xs in proptest::collection::vec(any_f32(), 0..if cfg!(miri) { 40 } else { 200 }),
             scale in proptest::prop_oneof![0.001f32..100.0, proptest::num::f32::POSITIVE | proptest::num::f32::NORMAL],
             zp in proptest::prelude::any::<i8>(),
         ) {

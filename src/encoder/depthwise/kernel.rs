@@ -435,6 +435,10 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(
+        miri,
+        ignore = "minutes under Miri; every_variant_on_every_border_case runs there"
+    )]
     fn matches_the_definition_on_every_border_case() {
         // (c, h, w, k, pads): ConvNeXt's 7×7 "same" on maps wider and narrower than the
         // kernel, channel counts off the 16/8 blocks, asymmetric and oversized padding.
@@ -648,11 +652,22 @@ mod tests {
             (16, 5, 8, (3, 3), (1, 1), (1, 1)),
             (33, 3, 4, (7, 7), (3, 3), (3, 3)),
         ];
-        let shrink = if cfg!(miri) { 8 } else { 1 };
+        // Under Miri (pointer checks of the baseline; values do not matter there), small
+        // maps that still take every lane block (16, 8, 1), the four-pixel interior
+        // blocks, asymmetric and oversized padding, a map smaller than the kernel.
+        let small = [
+            (25, 4, 7, (3, 3), (1, 1), (1, 1)),
+            (17, 3, 9, (2, 4), (0, 1), (3, 0)),
+            (8, 1, 1, (7, 7), (3, 3), (3, 3)),
+            (9, 2, 3, (3, 3), (5, 0), (0, 6)),
+        ];
+        let cases: &[_] = if cfg!(miri) { &small } else { &cases };
         for (i, &(c, h, w, k, py, px)) in cases.iter().enumerate() {
-            let c = (c / shrink).max(1);
             let g = Geometry::new(c, h, w, k, py, px).unwrap();
-            for extremes in [false, true] {
+            for extremes in [false, true]
+                .into_iter()
+                .take(if cfg!(miri) { 1 } else { 2 })
+            {
                 let seed = 1 + i as u64 * 3 + extremes as u64;
                 let x = values(g.input_len().unwrap(), seed, extremes);
                 let wt = values(g.weights_len().unwrap(), seed + 100, extremes);
@@ -665,15 +680,16 @@ mod tests {
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig {
-            cases: if cfg!(miri) { 3 } else { 256 },
+            cases: if cfg!(miri) { 4 } else { 256 },
             ..Default::default()
         })]
         #[test]
         fn every_variant_matches_the_baseline(
+            // Under Miri, small maps (every lane block and border still turns up).
             c in proptest::prop_oneof![1usize..=40, proptest::sample::select(vec![1usize, 7, 8, 9, 15, 16, 17, 23, 24, 25, 31, 32, 33])],
-            (h, w) in (1usize..=12, 1usize..=12),
-            (kh, kw) in (1usize..=7, 1usize..=7),
-            pads in proptest::array::uniform4(0usize..=7),
+            (h, w) in if cfg!(miri) { (1usize..=5, 1usize..=5) } else { (1usize..=12, 1usize..=12) },
+            (kh, kw) in if cfg!(miri) { (1usize..=4, 1usize..=4) } else { (1usize..=7, 1usize..=7) },
+            pads in proptest::array::uniform4(0usize..=if cfg!(miri) { 3 } else { 7 }),
             seed in proptest::prelude::any::<u64>(),
             extremes in proptest::prelude::any::<bool>(),
         ) {
