@@ -87,6 +87,9 @@ step "tests in debug (overflow checks on): the core's unit tests and the bad-inp
 cargo test -p ceusp-edge --lib
 cargo test -p host-tests --test robustness --test table_format
 
+step "miri: the core's unit tests (undefined behaviour, pointer misuse; MIRI_KERNELS=1 adds the native kernels' baselines)"
+bash host-tests/miri.sh
+
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
 bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"
 

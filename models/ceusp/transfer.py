@@ -21,6 +21,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from .backbones import sha256_file
+
 
 def parse_pair(text: str) -> tuple[str, str]:
     name, sep, value = text.partition("=")
@@ -31,7 +33,10 @@ def parse_pair(text: str) -> tuple[str, str]:
 
 def run_eval(ceusp: Path, data: Path, pose: Path | None, f32: Path, int8: Path, cache: Path) -> dict:
     if cache.is_file():
-        return json.loads(cache.read_text())
+        # Reused only for the very same model files (the run records their SHA-256).
+        cached = json.loads(cache.read_text())
+        if [m.get("sha256") for m in cached.get("models", [])] == [sha256_file(f32), sha256_file(int8)]:
+            return cached
     cmd = [str(ceusp), "eval", "--dataset", str(data), "--model", str(f32), "--model-int8", str(int8),
            "--codec", "int8", "--json"]
     if pose is not None:

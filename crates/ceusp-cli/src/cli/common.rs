@@ -17,7 +17,10 @@ pub fn bundled(rel: &str) -> PathBuf {
     if p.is_file() {
         return p;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+    // This crate sits at crates/ceusp-cli of the checkout.
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(rel)
 }
 
 /// Loads an encoder; the input side comes from the model's declared input unless given.

@@ -5,8 +5,8 @@
 //! on the bundled models is `host-tests/tests/pipeline_int8.rs`.
 
 use super::*;
-use crate::encoder::EncoderError;
-use crate::Error as _;
+use crate::EncoderError;
+use ceusp_edge::Error as _;
 use tract_onnx::tract_core::ops::cnn::{PaddingSpec, PoolSpec};
 use tract_onnx::tract_core::ops::quant::{lookup_table, quantize_linear_i8};
 
@@ -20,7 +20,7 @@ fn only(set: fn(&mut Rewrites)) -> Rewrites {
 /// tract's kernels as the encoder has them: set before tract first picks a kernel (no AMX
 /// int8 matmuls, which crash; and `amx_int8_kernels_are_left_out` reads the choice).
 fn as_the_encoder() {
-    crate::encoder::avoid_faulty_kernels();
+    crate::avoid_faulty_kernels();
 }
 
 /// `model` optimized with `rewrites`, with what they changed.
@@ -465,6 +465,6 @@ fn another_pass_list_is_a_typed_error() {
 
     // And as the encoder reports it.
     let e = EncoderError::TractPasses(mismatch);
-    assert_eq!(e.kind(), crate::ErrorKind::Unsupported);
+    assert_eq!(e.kind(), ceusp_edge::ErrorKind::Unsupported);
     assert!(e.to_string().contains("placed for"), "{e}");
 }
