@@ -127,6 +127,29 @@ pub fn image_len(params_len: usize, stride: usize, count: usize) -> Option<usize
         .checked_add(CRC_LEN)
 }
 
+/// The whole image length a table's header declares, from its first [`HEADER_LEN`] bytes
+/// (or more): the header is checked as [`TableView::parse`](super::TableView::parse)
+/// checks it, but nothing past it is needed. Lets a reader holding a file or a flash
+/// partition compare the size it has with the size the header asks for before reading
+/// (or allocating) the rest.
+pub fn declared_image_len(prefix: &[u8]) -> Result<usize, TableError> {
+    if prefix.len() < HEADER_LEN {
+        let n = prefix.len().min(MAGIC.len());
+        if prefix[..n] != MAGIC[..n] {
+            return Err(TableError::BadMagic);
+        }
+        return Err(TableError::Truncated {
+            needed: HEADER_LEN + CRC_LEN,
+            found: prefix.len(),
+        });
+    }
+    // `Header::decode` wants room for the CRC too; it reads only the header's bytes.
+    let mut head = [0u8; HEADER_LEN + CRC_LEN];
+    head[..HEADER_LEN].copy_from_slice(&prefix[..HEADER_LEN]);
+    let header = Header::decode(&head)?;
+    image_len(header.params_len, header.stride, header.count).ok_or(TableError::SizeOverflow)
+}
+
 pub(crate) fn read_u16(b: &[u8], at: usize) -> u16 {
     let mut a = [0u8; 2];
     if let Some(s) = b.get(at..at + 2) {

@@ -64,6 +64,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
     } else {
         Rewrites::ALL
     };
+    ceusp_cli::fsio::check_model(&args.model)?;
     let enc = Encoder::load_with(
         &args.model,
         InputContract::from_onnx(&args.model)?,
@@ -82,7 +83,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(path) = &args.dump {
         let d = enc.encode_rgb8(img.as_raw())?;
-        std::fs::write(path, serde_json::to_string(&d)?)?;
+        ceusp_cli::fsio::write_atomic(path, serde_json::to_string(&d)?.as_bytes())?;
     }
     let threads = args.threads.max(1);
     let runs = args.runs.max(1);

@@ -24,7 +24,11 @@ pub fn bundled(rel: &str) -> PathBuf {
 }
 
 /// Loads an encoder; the input side comes from the model's declared input unless given.
+/// The model is checked first (a regular file of at most
+/// [`MAX_MODEL_BYTES`](ceusp_cli::fsio::MAX_MODEL_BYTES)), so a FIFO or a device cannot
+/// block or exhaust the loader.
 pub fn open_encoder(path: &Path, size: Option<u32>) -> Result<Encoder, Box<dyn std::error::Error>> {
+    ceusp_cli::fsio::check_model(path)?;
     let contract = match size {
         Some(s) => InputContract::new(s),
         None => InputContract::from_onnx(path)?,
@@ -32,10 +36,19 @@ pub fn open_encoder(path: &Path, size: Option<u32>) -> Result<Encoder, Box<dyn s
     Ok(Encoder::load(path, contract)?)
 }
 
-/// SHA-256 of a file (the table header records the model's, so a mismatch can be seen).
-pub fn sha256_file(path: &Path) -> Result<[u8; 32], std::io::Error> {
-    let bytes = std::fs::read(path)?;
-    Ok(Sha256::digest(&bytes).into())
+/// SHA-256 of a model file (the table header records the model's, so a mismatch can be
+/// seen): checked as [`open_encoder`] checks it, then hashed as a stream.
+pub fn sha256_file(path: &Path) -> Result<[u8; 32], ceusp_cli::fsio::FileError> {
+    ceusp_cli::fsio::check_model(path)?;
+    let err = |source| ceusp_cli::fsio::FileError::Io {
+        op: "reading",
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(err)?;
+    let mut hasher = Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(err)?;
+    Ok(hasher.finalize().into())
 }
 
 /// Lower-case hex of a hash.

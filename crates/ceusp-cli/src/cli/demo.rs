@@ -79,7 +79,7 @@ pub fn run(args: DemoArgs) -> Result<(), Box<dyn std::error::Error>> {
     pb.finish_and_clear();
     let image = eval::build_table(&split.gallery, &g, args.codec, sha256_file(&model)?)?;
     let table_path = args.out.join("table.bin");
-    std::fs::write(&table_path, &image)?;
+    ceusp_cli::fsio::write_atomic(&table_path, &image)?;
     let table = TableView::parse(&image)?;
     let (record, per_tile) = eval::bytes_per_tile(&image)?;
 

@@ -61,7 +61,7 @@ pub struct FlyArgs {
 
 /// Runs `ceusp fly`.
 pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let table = std::fs::read(&args.table).map_err(|e| format!("{}: {e}", args.table.display()))?;
+    let table = ceusp_cli::fsio::read_table(&args.table)?;
     let frames = flight::read_trajectory(&args.flight)?;
     let encoder = open_encoder(&args.model, args.size)?;
     let mut opts = FlyOptions {
@@ -110,7 +110,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let summary = flight::summarize(&run, &opts);
     let out = args.out.clone().unwrap_or_else(|| args.flight.clone());
     std::fs::create_dir_all(&out)?;
-    std::fs::write(out.join("frames.csv"), frames_csv(&run))?;
+    ceusp_cli::fsio::write_atomic(&out.join("frames.csv"), frames_csv(&run).as_bytes())?;
     trajectory_svg(&out.join("trajectory.svg"), &run)?;
     let recovery = args
         .segment
@@ -145,9 +145,9 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
         );
         json["per_frame_calibrated_threshold"] = serde_json::json!(t);
     }
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&json)?,
+    ceusp_cli::fsio::write_atomic(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
     println!(
         "wrote {}, {} and {}",
@@ -303,70 +303,76 @@ fn trajectory_svg(path: &Path, run: &[FrameResult]) -> Result<(), Box<dyn std::e
     let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
     let side = (x1 - x0).max(y1 - y0);
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    let root = SVGBackend::new(path, (760, 760)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Flight: truth, tracked estimate, per-frame fixes",
-            ("sans-serif", 20),
-        )
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(
-            (cx - side / 2.0)..(cx + side / 2.0),
-            (cy - side / 2.0)..(cy + side / 2.0),
-        )?;
-    chart
-        .configure_mesh()
-        .x_desc("east (m)")
-        .y_desc("north (m)")
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
-    let inside = |&(x, y): &(f64, f64)| {
-        (cx - side / 2.0..=cx + side / 2.0).contains(&x)
-            && (cy - side / 2.0..=cy + side / 2.0).contains(&y)
-    };
-    let grey = RGBColor(150, 150, 150);
-    chart
-        .draw_series(
-            raw.iter()
-                .filter(|p| inside(p))
-                .map(|&p| Circle::new(p, 2, grey.filled())),
-        )?
-        .label("per-frame fix")
-        .legend(move |(x, y)| Circle::new((x + 9, y), 3, grey.filled()));
-    let black = ShapeStyle::from(&BLACK).stroke_width(2);
-    chart
-        .draw_series(LineSeries::new(truth.iter().copied(), black))?
-        .label("truth")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], black));
-    // The tracked estimate, one polyline per stretch of reported frames.
-    let blue = ShapeStyle::from(&RGBColor(31, 119, 180)).stroke_width(2);
-    let mut stretches: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
-    for r in run {
-        match r.tracked {
-            Some(e) => stretches
-                .last_mut()
-                .map_or((), |s| s.push(xy(frame.to_local(e.position)))),
-            None if stretches.last().is_some_and(|s| !s.is_empty()) => stretches.push(Vec::new()),
-            None => {}
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (760, 760)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                "Flight: truth, tracked estimate, per-frame fixes",
+                ("sans-serif", 20),
+            )
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(
+                (cx - side / 2.0)..(cx + side / 2.0),
+                (cy - side / 2.0)..(cy + side / 2.0),
+            )?;
+        chart
+            .configure_mesh()
+            .x_desc("east (m)")
+            .y_desc("north (m)")
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        let inside = |&(x, y): &(f64, f64)| {
+            (cx - side / 2.0..=cx + side / 2.0).contains(&x)
+                && (cy - side / 2.0..=cy + side / 2.0).contains(&y)
+        };
+        let grey = RGBColor(150, 150, 150);
+        chart
+            .draw_series(
+                raw.iter()
+                    .filter(|p| inside(p))
+                    .map(|&p| Circle::new(p, 2, grey.filled())),
+            )?
+            .label("per-frame fix")
+            .legend(move |(x, y)| Circle::new((x + 9, y), 3, grey.filled()));
+        let black = ShapeStyle::from(&BLACK).stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(truth.iter().copied(), black))?
+            .label("truth")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], black));
+        // The tracked estimate, one polyline per stretch of reported frames.
+        let blue = ShapeStyle::from(&RGBColor(31, 119, 180)).stroke_width(2);
+        let mut stretches: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+        for r in run {
+            match r.tracked {
+                Some(e) => stretches
+                    .last_mut()
+                    .map_or((), |s| s.push(xy(frame.to_local(e.position)))),
+                None if stretches.last().is_some_and(|s| !s.is_empty()) => {
+                    stretches.push(Vec::new())
+                }
+                None => {}
+            }
         }
-    }
-    for (i, s) in stretches.into_iter().filter(|s| !s.is_empty()).enumerate() {
-        let series = chart.draw_series(LineSeries::new(s.into_iter().filter(inside), blue))?;
-        if i == 0 {
-            series
-                .label("tracked")
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], blue));
+        for (i, s) in stretches.into_iter().filter(|s| !s.is_empty()).enumerate() {
+            let series = chart.draw_series(LineSeries::new(s.into_iter().filter(inside), blue))?;
+            if i == 0 {
+                series
+                    .label("tracked")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], blue));
+            }
         }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()?;
+        root.present()?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
-    root.present()?;
+    ceusp_cli::fsio::write_atomic(path, svg.as_bytes())?;
     Ok(())
 }

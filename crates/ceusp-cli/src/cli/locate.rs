@@ -39,7 +39,7 @@ pub struct LocateArgs {
 
 /// Runs `ceusp locate`.
 pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let bytes = std::fs::read(&args.table).map_err(|e| format!("{}: {e}", args.table.display()))?;
+    let bytes = ceusp_cli::fsio::read_table(&args.table)?;
     let table = TableView::parse(&bytes).map_err(|e| format!("{}: {e}", args.table.display()))?;
     let sha = sha256_file(&args.model)?;
     let recorded = table.meta().model_sha256;

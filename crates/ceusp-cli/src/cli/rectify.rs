@@ -172,21 +172,18 @@ fn copy_one(
         }
         Err(e) => return Err(e.into()),
     };
-    // Written beside the target and renamed, so an interrupted run leaves no torn frame.
-    let tmp = dst.with_extension("part");
+    // Written beside the target, synced and renamed, so an interrupted run leaves no torn frame.
     let format = ImageFormat::from_path(&dst).unwrap_or(ImageFormat::Png);
-    {
-        let mut w = std::io::BufWriter::new(fs::File::create(&tmp)?);
+    ceusp_cli::fsio::write_atomic_with(&dst, |w| {
         match format {
             ImageFormat::Jpeg => {
-                view.write_with_encoder(JpegEncoder::new_with_quality(&mut w, quality))?
+                view.write_with_encoder(JpegEncoder::new_with_quality(&mut *w, quality))
             }
-            ImageFormat::Tiff | ImageFormat::Png => view.write_to(&mut w, format)?,
-            _ => view.write_to(&mut w, ImageFormat::Png)?,
+            ImageFormat::Tiff | ImageFormat::Png => view.write_to(&mut *w, format),
+            _ => view.write_to(&mut *w, ImageFormat::Png),
         }
-        std::io::Write::flush(&mut w)?;
-    }
-    fs::rename(&tmp, &dst)?;
+        .map_err(std::io::Error::other)
+    })?;
     Ok(Some(Outcome::Rectified))
 }
 

@@ -47,35 +47,41 @@ fn lines_chart(
     y_range: (f64, f64),
     series: &[(String, Vec<(f64, f64)>)],
 ) -> PlotResult {
-    let root = SVGBackend::new(path, (720, 440)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(x_range.0..x_range.1, y_range.0..y_range.1)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_label)
-        .y_desc(y_label)
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
-    for (i, (name, pts)) in series.iter().enumerate() {
-        let c = COLOURS[i % COLOURS.len()];
-        let style = ShapeStyle::from(&c).stroke_width(2);
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (720, 440)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(x_range.0..x_range.1, y_range.0..y_range.1)?;
         chart
-            .draw_series(LineSeries::new(pts.iter().copied(), style))?
-            .label(name.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        for (i, (name, pts)) in series.iter().enumerate() {
+            let c = COLOURS[i % COLOURS.len()];
+            let style = ShapeStyle::from(&c).stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), style))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()?;
+        root.present()?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()?;
-    root.present()?;
+    ceusp_cli::fsio::write_atomic(path, svg.as_bytes())?;
     Ok(())
 }
 
@@ -116,27 +122,31 @@ fn histogram(path: &Path, title: &str, values: &[f64]) -> PlotResult {
         counts[b] += 1;
     }
     let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-    let root = SVGBackend::new(path, (720, 400)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(lo..1.0, 0.0..top)?;
-    chart
-        .configure_mesh()
-        .x_desc("centred cosine, f32 vs int8 model")
-        .y_desc("images")
-        .draw()?;
-    chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
-        let x0 = lo + i as f64 * width;
-        Rectangle::new(
-            [(x0, 0.0), (x0 + width * 0.9, c as f64)],
-            COLOURS[0].filled(),
-        )
-    }))?;
-    root.present()?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (720, 400)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(lo..1.0, 0.0..top)?;
+        chart
+            .configure_mesh()
+            .x_desc("centred cosine, f32 vs int8 model")
+            .y_desc("images")
+            .draw()?;
+        chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
+            let x0 = lo + i as f64 * width;
+            Rectangle::new(
+                [(x0, 0.0), (x0 + width * 0.9, c as f64)],
+                COLOURS[0].filled(),
+            )
+        }))?;
+        root.present()?;
+    }
+    ceusp_cli::fsio::write_atomic(path, svg.as_bytes())?;
     Ok(())
 }
 
@@ -346,7 +356,7 @@ pub fn write_report(run: &EvalRun, out: &Path) -> PlotResult {
         "tract chose its kernels from `{}` (AMX int8 is left out: see `ceusp_encoder::TRACT_ISA_EDIT`).\n",
         ceusp_encoder::kernel_isa()
     );
-    std::fs::write(out.join("report.md"), md)?;
+    ceusp_cli::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
     Ok(())
 }
 
@@ -357,9 +367,9 @@ pub fn run(args: ReportArgs) -> PlotResult {
     });
     let run: EvalRun = evaluate(&args.eval, shifts)?;
     std::fs::create_dir_all(&args.out)?;
-    std::fs::write(
-        args.out.join("eval.json"),
-        serde_json::to_string_pretty(&run)?,
+    ceusp_cli::fsio::write_atomic(
+        &args.out.join("eval.json"),
+        serde_json::to_string_pretty(&run)?.as_bytes(),
     )?;
     write_report(&run, &args.out)?;
     println!("{}", args.out.join("report.md").display());

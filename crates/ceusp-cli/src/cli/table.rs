@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use ceusp_cli::eval::{self, Split, TableCodec};
+use ceusp_cli::fsio;
 use ceusp_edge::table::{Gallery, TableView};
 use clap::Args;
 
@@ -44,6 +45,14 @@ pub fn run(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
         (None, Some(t), Some(c)) => Split::tiles(t, c)?,
         _ => return Err("give --dataset, or --tiles with --coords".into()),
     };
+    // Before any work: `--out` must be none of the inputs (it is replaced atomically, so
+    // overwriting one would lose it whole, not just tear it).
+    let inputs = [Some(&args.model), args.coords.as_ref()]
+        .into_iter()
+        .flatten()
+        .map(PathBuf::as_path)
+        .chain(items.iter().map(|i| i.path.as_path()));
+    fsio::refuse_output_over_inputs(&args.out, inputs)?;
     let encoder = open_encoder(&args.model, args.size)?;
     let sha = sha256_file(&args.model)?;
     let pb = bar(items.len(), "tiles");
@@ -51,7 +60,7 @@ pub fn run(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
     pb.finish();
     let image = eval::build_table(&items, &descriptors, args.codec, sha)?;
     let view = TableView::parse(&image)?;
-    std::fs::write(&args.out, &image)?;
+    fsio::write_atomic(&args.out, &image)?;
     let (stride, per_tile) = eval::bytes_per_tile(&image)?;
     println!(
         "{}: {} tiles, codec {}, {} B per tile record ({} B of code), {:.1} B per tile with header and params, \
