@@ -362,3 +362,26 @@ fn ram_table_capacity_duplicates_and_updates() {
     let view = TableView::parse(EXAMPLE).unwrap();
     assert!(RamTable::<4, 3>::from_view(&view).is_err());
 }
+
+/// The size a header declares, from the header alone: what a bounded reader compares
+/// with the file's size before reading the rest.
+#[test]
+fn declared_image_len_from_the_header_alone() {
+    use ceusp_edge::table::format::{declared_image_len, HEADER_LEN};
+    assert_eq!(
+        declared_image_len(&EXAMPLE[..HEADER_LEN]),
+        Ok(EXAMPLE.len())
+    );
+    assert_eq!(declared_image_len(EXAMPLE), Ok(EXAMPLE.len()));
+    for len in [0, 3, 8, HEADER_LEN - 1] {
+        let err = declared_image_len(&EXAMPLE[..len]).unwrap_err();
+        assert!(
+            matches!(err, TableError::Truncated { .. }),
+            "len {len}: {err:?}"
+        );
+    }
+    let mut bad = EXAMPLE[..HEADER_LEN].to_vec();
+    bad[0] ^= 0xFF;
+    assert_eq!(declared_image_len(&bad), Err(TableError::BadMagic));
+    assert_eq!(declared_image_len(&bad[..2]), Err(TableError::BadMagic));
+}

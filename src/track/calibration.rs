@@ -267,7 +267,7 @@ mod tests {
         use proptest::prelude::*;
 
         proptest! {
-            #![proptest_config(ProptestConfig::with_cases(256))]
+            #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 2 } else { 256 }))]
             #[test]
             fn calibration_never_panics(
                 max in any::<f32>(),
