@@ -434,24 +434,33 @@ mod tests {
             .collect()
     }
 
+    /// (c, h, w, k, pads): ConvNeXt's 7×7 "same" on maps wider and narrower than the
+    /// kernel, channel counts off the 16/8 blocks, asymmetric and oversized padding.
+    type Case = (
+        usize,
+        usize,
+        usize,
+        (usize, usize),
+        (usize, usize),
+        (usize, usize),
+    );
+    const BORDER_CASES: [Case; 7] = [
+        (40, 10, 12, (7, 7), (3, 3), (3, 3)),
+        (320, 5, 5, (7, 7), (3, 3), (3, 3)),
+        (27, 9, 3, (7, 7), (3, 3), (3, 3)),
+        (5, 1, 1, (7, 7), (3, 3), (3, 3)),
+        (24, 8, 11, (3, 5), (0, 2), (1, 3)),
+        (17, 6, 6, (3, 3), (0, 0), (0, 0)),
+        (9, 4, 4, (2, 2), (5, 0), (0, 6)),
+    ];
+
     #[test]
     #[cfg_attr(
         miri,
         ignore = "minutes under Miri; every_variant_on_every_border_case runs there"
     )]
     fn matches_the_definition_on_every_border_case() {
-        // (c, h, w, k, pads): ConvNeXt's 7×7 "same" on maps wider and narrower than the
-        // kernel, channel counts off the 16/8 blocks, asymmetric and oversized padding.
-        let cases = [
-            (40, 10, 12, (7, 7), (3, 3), (3, 3)),
-            (320, 5, 5, (7, 7), (3, 3), (3, 3)),
-            (27, 9, 3, (7, 7), (3, 3), (3, 3)),
-            (5, 1, 1, (7, 7), (3, 3), (3, 3)),
-            (24, 8, 11, (3, 5), (0, 2), (1, 3)),
-            (17, 6, 6, (3, 3), (0, 0), (0, 0)),
-            (9, 4, 4, (2, 2), (5, 0), (0, 6)),
-        ];
-        for (i, &(c, h, w, k, py, px)) in cases.iter().enumerate() {
+        for (i, &(c, h, w, k, py, px)) in BORDER_CASES.iter().enumerate() {
             let g = Geometry::new(c, h, w, k, py, px).unwrap();
             let x = noise(g.input_len().unwrap(), 3 * i as u32 + 1);
             let wt = noise(g.weights_len().unwrap(), 3 * i as u32 + 2);
@@ -637,15 +646,8 @@ mod tests {
 
     #[test]
     fn every_variant_on_every_border_case() {
-        // The border cases above, plus channel counts one off each lane block.
-        let cases = [
-            (40, 10, 12, (7, 7), (3, 3), (3, 3)),
-            (320, 5, 5, (7, 7), (3, 3), (3, 3)),
-            (27, 9, 3, (7, 7), (3, 3), (3, 3)),
-            (5, 1, 1, (7, 7), (3, 3), (3, 3)),
-            (24, 8, 11, (3, 5), (0, 2), (1, 3)),
-            (17, 6, 6, (3, 3), (0, 0), (0, 0)),
-            (9, 4, 4, (2, 2), (5, 0), (0, 6)),
+        // The border cases, plus channel counts one off each lane block.
+        let lane_cases = [
             (1, 3, 9, (1, 1), (0, 0), (0, 0)),
             (7, 2, 13, (1, 7), (0, 0), (3, 3)),
             (15, 5, 8, (3, 3), (1, 1), (1, 1)),
@@ -661,6 +663,7 @@ mod tests {
             (8, 1, 1, (7, 7), (3, 3), (3, 3)),
             (9, 2, 3, (3, 3), (5, 0), (0, 6)),
         ];
+        let cases: Vec<_> = BORDER_CASES.iter().chain(&lane_cases).copied().collect();
         let cases: &[_] = if cfg!(miri) { &small } else { &cases };
         for (i, &(c, h, w, k, py, px)) in cases.iter().enumerate() {
             let g = Geometry::new(c, h, w, k, py, px).unwrap();
