@@ -22,6 +22,21 @@ pub const MAX_DIM: usize = 65_536;
 /// Largest magnitude of a code component.
 pub const INT8_LEVELS: f32 = 127.0;
 
+/// Largest valid code scale. A code is the int8 form of a unit vector, whose components
+/// have `|uᵢ| ≤ 1`, so `scale = max|uᵢ| / 127 ≤ 1/127`; the `2⁻¹⁶` margin covers `f32`
+/// rounding. A larger scale can only come from a corrupt or crafted source, and would
+/// let one tile outscore every other or make scores infinite, so queries and tables
+/// refuse it ([`scale_is_valid`]).
+pub const MAX_SCALE: f32 = (1.0 + 1.0 / 65_536.0) / INT8_LEVELS;
+
+/// Whether `scale` is a code scale a writer can produce: finite, in `0 ..= MAX_SCALE`.
+///
+/// With both scales in range a score `dot · s_q · s_e` is at most
+/// `127² · MAX_DIM · MAX_SCALE²` ≈ 65,540: always finite.
+pub fn scale_is_valid(scale: f32) -> bool {
+    (0.0..=MAX_SCALE).contains(&scale)
+}
+
 /// Why a vector could not be turned into a descriptor or code.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -33,8 +48,10 @@ pub enum DescriptorError {
         /// Components given.
         found: usize,
     },
-    /// A component is NaN or infinite, or a scale is negative or not finite.
+    /// A component is NaN or infinite.
     NonFinite,
+    /// A code scale outside `0 ..= MAX_SCALE` (negative, NaN, infinite or too large).
+    BadScale,
     /// All components are zero: there is no direction to compare.
     ZeroNorm,
     /// Empty, or longer than [`MAX_DIM`].
@@ -49,6 +66,10 @@ impl fmt::Display for DescriptorError {
             }
             DescriptorError::NonFinite => f.write_str("descriptor has a NaN or infinite component"),
             DescriptorError::ZeroNorm => f.write_str("descriptor is all zeros"),
+            DescriptorError::BadScale => write!(
+                f,
+                "code scale is outside 0..={MAX_SCALE:e} (the int8 code of a unit vector)"
+            ),
             DescriptorError::BadDimension(d) => {
                 write!(f, "descriptor dimension {d} is outside 1..={MAX_DIM}")
             }
@@ -137,8 +158,8 @@ pub fn quantize_into(src: &[f32], dst: &mut [i8]) -> Result<f32, DescriptorError
 /// Reconstructs `codes · scale` into `dst`.
 pub fn dequantize_into(codes: &[i8], scale: f32, dst: &mut [f32]) -> Result<(), DescriptorError> {
     check_dim(dst.len(), codes.len())?;
-    if !scale.is_finite() || scale < 0.0 {
-        return Err(DescriptorError::NonFinite);
+    if !scale_is_valid(scale) {
+        return Err(DescriptorError::BadScale);
     }
     for (d, &c) in dst.iter_mut().zip(codes) {
         *d = c as f32 * scale;
@@ -170,7 +191,8 @@ pub struct Query<'a> {
 }
 
 impl<'a> Query<'a> {
-    /// From codes and their scale (finite, ≥ 0), e.g. as received over a serial link.
+    /// From codes and their scale (in `0 ..= MAX_SCALE`), e.g. as received over a serial
+    /// link.
     pub fn new(codes: &'a [i8], scale: f32) -> Result<Self, DescriptorError> {
         Self::check(codes, scale)?;
         Ok(Query { codes, scale })
@@ -186,8 +208,8 @@ impl<'a> Query<'a> {
         if codes.is_empty() || codes.len() > MAX_DIM {
             return Err(DescriptorError::BadDimension(codes.len()));
         }
-        if !scale.is_finite() || scale < 0.0 {
-            return Err(DescriptorError::NonFinite);
+        if !scale_is_valid(scale) {
+            return Err(DescriptorError::BadScale);
         }
         Ok(())
     }
@@ -285,6 +307,27 @@ mod tests {
     }
 
     #[test]
+    fn quantized_scales_are_always_valid() {
+        // One-hot (max|uᵢ| = 1, the bound itself), flat, tiny and huge magnitudes, and a
+        // spread of signs and sizes: every scale the quantizer produces passes the check
+        // that tables and queries apply.
+        let mut cases: [[f32; 16]; 6] = [[0.0; 16]; 6];
+        cases[0][3] = -1.0;
+        cases[1] = [0.25; 16];
+        cases[2][0] = 1e-30;
+        cases[3] = [3e38; 16];
+        for (i, x) in cases.iter_mut().skip(4).flatten().enumerate() {
+            *x = libm::sinf(i as f32 * 1.7) * (1 + i % 5) as f32;
+        }
+        cases[5][7] = 1e6;
+        for c in &cases {
+            let mut code = [0i8; 16];
+            let scale = quantize_into(c, &mut code).unwrap();
+            assert!(scale_is_valid(scale), "{scale} for {c:?}");
+        }
+    }
+
+    #[test]
     fn bad_inputs_are_typed_errors() {
         assert_eq!(
             QueryCode::<4>::quantize(&[1.0, 2.0, 3.0]),
@@ -312,11 +355,23 @@ mod tests {
                 found: 1
             })
         );
-        assert_eq!(Query::new(&[1, 2], -1.0), Err(DescriptorError::NonFinite));
-        assert_eq!(
-            Query::new(&[1, 2], f32::INFINITY),
-            Err(DescriptorError::NonFinite)
-        );
+        for bad in [
+            -1.0,
+            f32::INFINITY,
+            f32::NAN,
+            f32::MAX,
+            3e38,
+            MAX_SCALE * 1.001,
+        ] {
+            assert_eq!(
+                Query::new(&[1, 2], bad),
+                Err(DescriptorError::BadScale),
+                "{bad}"
+            );
+        }
+        for good in [0.0, f32::MIN_POSITIVE, 1.0 / 127.0, MAX_SCALE] {
+            assert!(Query::new(&[1, 2], good).is_ok(), "{good}");
+        }
         let mut z = [0.0f32; 3];
         assert_eq!(l2_normalize(&mut z), Err(DescriptorError::ZeroNorm));
         assert_eq!(

@@ -49,6 +49,9 @@ pub enum LocalizeError {
     NoMatches,
     /// A parameter is not finite or not positive.
     BadParameter,
+    /// A match's score is NaN or infinite (scores from [`crate::search`] never are: their
+    /// scales are bounded); no fix is made from it.
+    NonFiniteScore,
 }
 
 impl fmt::Display for LocalizeError {
@@ -58,6 +61,7 @@ impl fmt::Display for LocalizeError {
             LocalizeError::BadParameter => {
                 f.write_str("localizer parameters must be finite and positive")
             }
+            LocalizeError::NonFiniteScore => f.write_str("a match score is NaN or infinite"),
         }
     }
 }
@@ -99,6 +103,9 @@ impl Localizer {
             return Err(LocalizeError::BadParameter);
         }
         let best = matches.first().ok_or(LocalizeError::NoMatches)?;
+        if matches.iter().any(|m| !m.score.is_finite()) {
+            return Err(LocalizeError::NonFiniteScore);
+        }
         let frame = LocalFrame::new(best.position);
         let (mut sw, mut se, mut sn) = (0.0f64, 0.0f64, 0.0f64);
         let mut support = 0u8;
@@ -145,6 +152,17 @@ mod tests {
             position: GeoPoint::from_degrees(lat, lon).unwrap(),
             score,
             dot: 0,
+        }
+    }
+
+    #[test]
+    fn non_finite_scores_never_become_a_fix() {
+        let l = Localizer::default();
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let first = [m(1, 30.0, 120.0, bad), m(2, 30.0, 120.001, 0.5)];
+            assert_eq!(l.fix(&first), Err(LocalizeError::NonFiniteScore));
+            let later = [m(1, 30.0, 120.0, 0.9), m(2, 30.0, 120.001, bad)];
+            assert_eq!(l.fix(&later), Err(LocalizeError::NonFiniteScore));
         }
     }
 

@@ -443,7 +443,7 @@ fn insert<const K: usize>(top: &mut TopK<K>, m: Match) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::descriptor::QueryCode;
+    use crate::descriptor::{QueryCode, MAX_SCALE};
     use crate::table::{RamTable, TableMeta};
 
     fn gp(lat: f64, lon: f64) -> GeoPoint {
@@ -638,7 +638,7 @@ mod tests {
         // degrees, so the 500 m window keeps some. Few distinct scales: many ties.
         let row = (
             codes(300),
-            prop_oneof![Just(1.0f32), 0.0f32..2.0],
+            prop_oneof![Just(MAX_SCALE), 0.0f32..=MAX_SCALE],
             (-90_000i32..90_000, -90_000i32..90_000),
         );
         proptest::collection::vec(row, 0..=max)
@@ -651,16 +651,16 @@ mod tests {
             .map(|i| {
                 (
                     std::vec![if i % 3 == 0 { -128 } else { 127 }; 300],
-                    1.0,
+                    MAX_SCALE,
                     (i * 100, 0),
                 )
             })
             .collect();
         for q in [-128i8, 127, 0] {
             let query = std::vec![q; 300];
-            check_all::<1>(&rows, &query, 1.0);
-            check_all::<64>(&rows, &query, 1.0);
-            check_all::<300>(&rows, &query, 0.5);
+            check_all::<1>(&rows, &query, MAX_SCALE);
+            check_all::<64>(&rows, &query, MAX_SCALE);
+            check_all::<300>(&rows, &query, MAX_SCALE / 2.0);
         }
     }
 
@@ -675,7 +675,7 @@ mod tests {
         fn every_scan_variant_matches_the_baseline(
             rows in rows(64),
             query in codes(300),
-            q_scale in 0.0f32..3.0,
+            q_scale in 0.0f32..=MAX_SCALE,
         ) {
             check_all::<1>(&rows, &query, q_scale);
             check_all::<15>(&rows, &query, q_scale);

@@ -3,10 +3,12 @@
 //! descriptor through `prepare_query`, which projects it with the table's parameters.
 //!
 //! The first input byte picks whether the CRC is re-sealed before parsing, so the
-//! fuzzer gets past the checksum to the field checks and the search.
+//! fuzzer gets past the checksum to the field checks and the search. Whatever parses
+//! gives finite scores: entry and query scales are bounded (`MAX_SCALE`), so a crafted
+//! scale (3e38 with a valid CRC) is refused at parse time, not turned into `score inf`.
 #![no_main]
 
-use ceusp_edge::descriptor::Query;
+use ceusp_edge::descriptor::{Query, MAX_SCALE};
 use ceusp_edge::localize::Localizer;
 use ceusp_edge::search::{prepare_query, top_k, GeoWindow, TopK};
 use ceusp_edge::table::{format, Gallery, TableView};
@@ -22,11 +24,14 @@ fuzz_target!(|data: &[u8]| {
     }
     let Ok(view) = TableView::parse(&buf) else { return };
     let codes: Vec<i8> = (0..view.code_len()).map(|i| (i as i8).wrapping_mul(mode as i8 | 1)).collect();
-    let Ok(q) = Query::new(&codes, (mode as f32) * 1e-3) else { return };
+    let q = Query::new(&codes, (mode as f32 / 255.0) * MAX_SCALE).expect("scale within the bound");
     let w = GeoWindow { centre: view.meta().reference, radius_m: mode as f64 * 10.0 };
     for window in [None, Some(&w)] {
         let top: TopK<8> = top_k(&view, &q, window).expect("query length matches the table");
-        let _ = Localizer::default().fix(&top);
+        assert!(top.iter().all(|m| m.score.is_finite()), "non-finite score from a parsed table");
+        if let Ok(fix) = Localizer::default().fix(&top) {
+            assert!(fix.score.is_finite() && fix.confidence.is_finite());
+        }
     }
     for e in view.iter() {
         let _ = e.tile_id;

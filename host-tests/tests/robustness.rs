@@ -1,7 +1,7 @@
 //! No byte sequence makes the parser or a search over what it accepts panic — the
 //! property the `fuzz/` target checks at depth; this runs a fixed budget in CI.
 
-use ceusp_edge::descriptor::{Query, QueryCode};
+use ceusp_edge::descriptor::{Query, QueryCode, MAX_SCALE};
 use ceusp_edge::geo::GeoPoint;
 use ceusp_edge::localize::Localizer;
 use ceusp_edge::search::{top_k, GeoWindow, TopK};
@@ -16,7 +16,7 @@ fn exercise(bytes: &[u8]) {
         let codes: Vec<i8> = (0..view.code_len())
             .map(|i| (i as i8).wrapping_mul(37))
             .collect();
-        let q = Query::new(&codes, 0.01).unwrap();
+        let q = Query::new(&codes, 0.005).unwrap();
         let w = GeoWindow {
             centre: view.meta().reference,
             radius_m: 500.0,
@@ -78,12 +78,19 @@ proptest! {
 fn extreme_queries_on_a_valid_table() {
     let view = TableView::parse(EXAMPLE).unwrap();
     for codes in [[127i8; 6], [-128i8; 6], [0; 6]] {
-        for scale in [0.0, f32::MAX, f32::MIN_POSITIVE] {
+        for scale in [0.0, MAX_SCALE, f32::MIN_POSITIVE] {
             let q = Query::new(&codes, scale).unwrap();
             let top: TopK<3> = top_k(&view, &q, None).unwrap();
             assert_eq!(top.len(), 3);
             let fix = Localizer::default().fix(&top).unwrap();
-            assert!(fix.confidence.is_finite() || scale == f32::MAX);
+            assert!(fix.score.is_finite() && fix.confidence.is_finite());
+        }
+        // Scales no quantizer produces are refused, so a score is never infinite.
+        for scale in [f32::MAX, 3e38, MAX_SCALE * 1.001, f32::NAN, -0.5] {
+            assert_eq!(
+                Query::new(&codes, scale),
+                Err(ceusp_edge::descriptor::DescriptorError::BadScale)
+            );
         }
     }
     let far = GeoWindow {

@@ -2,7 +2,7 @@
 //! from FORMAT.md) agrees with ours byte for byte, and every class of bad input gets
 //! its typed error.
 
-use ceusp_edge::descriptor::Query;
+use ceusp_edge::descriptor::{Query, MAX_SCALE};
 use ceusp_edge::geo::GeoPoint;
 use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{
@@ -211,7 +211,7 @@ fn wrong_dimension() {
     assert!(TableView::parse_expecting(EXAMPLE, 6).is_ok());
     // A query of the wrong length is a search error, not a panic.
     let view = TableView::parse(EXAMPLE).unwrap();
-    let q = Query::new(&[1, 2, 3], 0.01).unwrap();
+    let q = Query::new(&[1, 2, 3], 0.005).unwrap();
     assert!(top_k::<_, 3>(&view, &q, None).is_err());
 }
 
@@ -266,12 +266,16 @@ fn bad_entries() {
         TableView::parse(&reseal(b)).unwrap_err(),
         TableError::BadEntry { index: 0 }
     );
-    // NaN and negative scales in the third entry.
+    // NaN, negative, infinite and too-large scales in the third entry (#18 finding 9: a
+    // crafted 3e38 with a valid CRC used to parse, then won every query with score inf).
     let stride = format::entry_stride(6);
     for bits in [
         f32::NAN.to_bits(),
         (-1.0f32).to_bits(),
         f32::INFINITY.to_bits(),
+        3e38f32.to_bits(),
+        (MAX_SCALE * 1.0001).to_bits(),
+        1.0f32.to_bits(),
     ] {
         let mut b = EXAMPLE.to_vec();
         put_u32(
@@ -284,6 +288,14 @@ fn bad_entries() {
             TableError::BadEntry { index: 2 }
         );
     }
+    // The bound itself is accepted.
+    let mut b = EXAMPLE.to_vec();
+    put_u32(
+        &mut b,
+        rec0 + 2 * stride + format::entry_offset::SCALE,
+        MAX_SCALE.to_bits(),
+    );
+    assert!(TableView::parse(&reseal(b)).is_ok());
     // Bad reference position.
     let mut b = EXAMPLE.to_vec();
     put_u32(&mut b, format::offset::REF_LON_E7, 1_900_000_000);

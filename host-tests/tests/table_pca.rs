@@ -531,7 +531,7 @@ fn int8_prepare_query_matches_quantize() {
             found: 2
         }
     );
-    let _ = Query::new(&codes, 1.0).unwrap();
+    let _ = Query::new(&codes, 1.0 / 127.0).unwrap();
 }
 
 /// Codec 1 bytes are unchanged: the Python-written fixture still comes out of the writer.

@@ -75,7 +75,7 @@ pub mod entry_offset {
     pub const LAT_E7: usize = 4;
     /// `i32` longitude, degrees × 10⁷.
     pub const LON_E7: usize = 8;
-    /// `f32` code scale (finite, ≥ 0).
+    /// `f32` code scale, in `0 ..= MAX_SCALE` ([`crate::descriptor::MAX_SCALE`]).
     pub const SCALE: usize = 12;
     /// `code_len` code bytes (int8), then zero padding to the stride.
     pub const CODE: usize = 16;
@@ -290,7 +290,7 @@ pub(crate) fn decode_entry(rec: &[u8], code_len: usize) -> Option<EntryRef<'_>> 
     )
     .ok()?;
     let scale = f32::from_le_bytes(read_u32(rec, entry_offset::SCALE).to_le_bytes());
-    if !scale.is_finite() || scale < 0.0 {
+    if !crate::descriptor::scale_is_valid(scale) {
         return None;
     }
     let codes = rec.get(entry_offset::CODE..entry_offset::CODE + code_len)?;
@@ -368,7 +368,7 @@ pub(crate) fn write_image<'a>(
                 found: e.codes.len(),
             });
         }
-        if !e.scale.is_finite() || e.scale < 0.0 {
+        if !crate::descriptor::scale_is_valid(e.scale) {
             return Err(TableError::BadEntry { index: i as u32 });
         }
         let at = first + i * stride;

@@ -3,8 +3,12 @@
 //! - [`write_atomic`] / [`write_atomic_with`]: a temp file beside the target, flushed and
 //!   `fsync`ed, then renamed over it. A failed write (disk full, the file-size limit, an
 //!   encoder error) removes the temp file and leaves the old target as it was.
-//! - [`refuse_output_over_inputs`]: an output path that is one of the run's inputs (by
-//!   canonical path, or the same inode) is refused before any work.
+//! - [`replace_dir`]: a whole output directory (a sim dataset, a flight) is built in a
+//!   staging directory beside it and swapped in only when complete; a non-empty target is
+//!   refused unless the caller forces it, and then replaced whole, never mixed.
+//! - [`refuse_output_over_inputs`] / [`check_output`]: an output path that is one of the
+//!   run's inputs (by canonical path, or the same inode), or whose directory is missing or
+//!   not writable, is refused before any work.
 //! - [`read_table`] / [`check_model`]: regular files only (a FIFO, a device or a directory
 //!   is refused without opening it), and reads bounded by a size cap and, for tables, by
 //!   the size the header declares.
@@ -61,6 +65,14 @@ pub enum FileError {
         /// The input it would overwrite.
         input: PathBuf,
     },
+    /// The output directory exists and is not empty (a dataset is replaced only with
+    /// `--force`, and then whole).
+    DirNotEmpty {
+        /// The directory.
+        path: PathBuf,
+        /// Whether the command has a `--force` that would replace it.
+        forceable: bool,
+    },
     /// The table file is not a valid table (header, length, CRC, …).
     Table {
         /// The path.
@@ -96,11 +108,192 @@ impl fmt::Display for FileError {
                 input.display()
             ),
             FileError::Table { path, source } => write!(f, "{}: {source}", path.display()),
+            FileError::DirNotEmpty { path, forceable } => write!(
+                f,
+                "{}: the output directory is not empty; nothing written{}",
+                path.display(),
+                if *forceable {
+                    " (pass --force to replace it whole)"
+                } else {
+                    ""
+                }
+            ),
         }
     }
 }
 
 impl std::error::Error for FileError {}
+
+impl FileError {
+    /// The class of the error (as `ceusp_edge::Error::kind`).
+    pub fn kind(&self) -> ceusp_edge::ErrorKind {
+        use ceusp_edge::ErrorKind;
+        match self {
+            FileError::Io { .. } => ErrorKind::Other,
+            FileError::TooLarge { .. } => ErrorKind::Capacity,
+            FileError::Table { source, .. } => ceusp_edge::Error::kind(source),
+            FileError::NotRegular { .. }
+            | FileError::OutputIsInput { .. }
+            | FileError::DirNotEmpty { .. } => ErrorKind::InvalidInput,
+        }
+    }
+}
+
+static SEQ: AtomicU64 = AtomicU64::new(0);
+
+/// `.NAME.WHAT-PID-SEQ` beside `path`: a hidden name no other run picks.
+fn sibling(path: &Path, what: &str) -> Result<PathBuf, FileError> {
+    let name = path.file_name().ok_or_else(|| FileError::Io {
+        op: "writing",
+        path: path.to_path_buf(),
+        source: io::Error::new(io::ErrorKind::InvalidInput, "not a file name"),
+    })?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(
+        ".{what}-{}-{}",
+        std::process::id(),
+        SEQ.fetch_add(1, Ordering::Relaxed)
+    ));
+    Ok(parent_of(path).join(tmp_name))
+}
+
+fn parent_of(path: &Path) -> &Path {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    }
+}
+
+/// `fs::create_dir_all` whose error names the directory.
+pub fn create_dir_all(dir: &Path) -> Result<(), FileError> {
+    fs::create_dir_all(dir).map_err(io_err("creating", dir))
+}
+
+/// Checks, before any work, that `out` can be written: its directory exists, is a
+/// directory and takes a new file (probed with a temp file, removed at once), and `out`
+/// itself is not a directory. The error names the path.
+pub fn check_output(out: &Path) -> Result<(), FileError> {
+    if out.is_dir() {
+        return Err(FileError::NotRegular {
+            role: "output",
+            path: out.to_path_buf(),
+            kind: "a directory",
+        });
+    }
+    let dir = parent_of(out);
+    let probe = sibling(out, "probe")?;
+    let dir_err = |source| FileError::Io {
+        op: "writing into",
+        path: dir.to_path_buf(),
+        source,
+    };
+    fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .map_err(dir_err)?;
+    let _ = fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Builds a whole output directory atomically: `fill` writes into a fresh staging
+/// directory beside `out`; every file in it is `fsync`ed, and only then is it renamed to
+/// `out`. If `fill` fails, the staging directory is removed and `out` is untouched.
+///
+/// An existing non-empty `out` is refused ([`FileError::DirNotEmpty`]) unless
+/// `force == Some(true)` (`None`: the command has no `--force`); when forced, the old
+/// directory is moved aside, the new one renamed in, and the old one deleted, so the
+/// result never mixes old and new files. Refused before `fill` runs.
+pub fn replace_dir<T, E>(
+    out: &Path,
+    force: Option<bool>,
+    fill: impl FnOnce(&Path) -> Result<T, E>,
+) -> Result<T, Box<dyn std::error::Error>>
+where
+    E: Into<Box<dyn std::error::Error>>,
+{
+    let existing = match fs::symlink_metadata(out) {
+        Ok(md) if md.is_dir() => {
+            let empty = fs::read_dir(out)
+                .map_err(io_err("reading", out))?
+                .next()
+                .is_none();
+            if !empty && force != Some(true) {
+                return Err(FileError::DirNotEmpty {
+                    path: out.to_path_buf(),
+                    forceable: force.is_some(),
+                }
+                .into());
+            }
+            true
+        }
+        Ok(md) => {
+            return Err(FileError::NotRegular {
+                role: "output directory",
+                path: out.to_path_buf(),
+                kind: if md.is_file() {
+                    "a file"
+                } else {
+                    kind_of(md.file_type())
+                },
+            }
+            .into())
+        }
+        Err(e) if e.kind() == io::ErrorKind::NotFound => false,
+        Err(e) => return Err(io_err("reading", out)(e).into()),
+    };
+    let staging = sibling(out, "staging")?;
+    fs::create_dir(&staging).map_err(io_err("writing", &staging))?;
+    let value = match fill(&staging) {
+        Ok(v) => v,
+        Err(e) => {
+            let _ = fs::remove_dir_all(&staging);
+            return Err(e.into());
+        }
+    };
+    if let Err(e) = sync_tree(&staging) {
+        let _ = fs::remove_dir_all(&staging);
+        return Err(io_err("writing", out)(e).into());
+    }
+    let old = if existing {
+        let old = sibling(out, "old")?;
+        fs::rename(out, &old).map_err(io_err("replacing", out))?;
+        Some(old)
+    } else {
+        None
+    };
+    if let Err(e) = fs::rename(&staging, out) {
+        // Put the old dataset back; the new one is dropped.
+        if let Some(old) = &old {
+            let _ = fs::rename(old, out);
+        }
+        let _ = fs::remove_dir_all(&staging);
+        return Err(io_err("replacing", out)(e).into());
+    }
+    if let Ok(d) = File::open(parent_of(out)) {
+        let _ = d.sync_all();
+    }
+    if let Some(old) = old {
+        fs::remove_dir_all(&old).map_err(io_err("removing the old copy", &old))?;
+    }
+    Ok(value)
+}
+
+/// `fsync`s every file and directory under `dir`, so a rename of `dir` publishes only
+/// durable contents.
+fn sync_tree(dir: &Path) -> io::Result<()> {
+    for entry in fs::read_dir(dir)? {
+        let entry = entry?;
+        let ft = entry.file_type()?;
+        if ft.is_dir() {
+            sync_tree(&entry.path())?;
+        } else if ft.is_file() {
+            File::open(entry.path())?.sync_all()?;
+        }
+    }
+    File::open(dir)?.sync_all()
+}
 
 fn io_err<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> FileError + 'a {
     move |source| FileError::Io {
@@ -123,24 +316,8 @@ pub fn write_atomic_with<F>(path: &Path, fill: F) -> Result<(), FileError>
 where
     F: FnOnce(&mut BufWriter<File>) -> io::Result<()>,
 {
-    static SEQ: AtomicU64 = AtomicU64::new(0);
-    let name = path.file_name().ok_or_else(|| FileError::Io {
-        op: "writing",
-        path: path.to_path_buf(),
-        source: io::Error::new(io::ErrorKind::InvalidInput, "not a file name"),
-    })?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(
-        ".tmp-{}-{}",
-        std::process::id(),
-        SEQ.fetch_add(1, Ordering::Relaxed)
-    ));
-    let tmp = dir.join(tmp_name);
+    let dir = parent_of(path);
+    let tmp = sibling(path, "tmp")?;
     let file = fs::OpenOptions::new()
         .write(true)
         .create_new(true)
@@ -409,6 +586,69 @@ mod tests {
         assert!(TableView::parse(&read_table(&p).unwrap()).is_err());
         let e = read_table(&d).unwrap_err().to_string();
         assert!(e.contains("directory"), "{e}");
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn replace_dir_is_all_or_nothing() {
+        let d = scratch("replace");
+        let out = d.join("ds");
+        let fill = |files: &'static [&'static str]| {
+            move |dir: &Path| -> io::Result<usize> {
+                for f in files {
+                    fs::create_dir_all(dir.join(f).parent().unwrap())?;
+                    fs::write(dir.join(f), f.as_bytes())?;
+                }
+                Ok(files.len())
+            }
+        };
+        assert_eq!(
+            replace_dir(&out, Some(false), fill(&["a/1", "b/2"])).unwrap(),
+            2
+        );
+        // Non-empty: refused without force, before the fill runs.
+        let e =
+            replace_dir(&out, Some(false), |_| -> io::Result<()> { panic!("ran") }).unwrap_err();
+        assert!(e.to_string().contains("--force"), "{e}");
+        // A failing fill leaves the old dataset whole and no staging directory behind.
+        let e = replace_dir(&out, Some(true), |dir| -> io::Result<()> {
+            fs::write(dir.join("half"), b"x")?;
+            Err(io::Error::other("disk full (simulated)"))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("simulated"), "{e}");
+        assert_eq!(fs::read(out.join("b/2")).unwrap(), b"b/2");
+        // Forced: replaced whole, the stale folder gone.
+        replace_dir(&out, Some(true), fill(&["a/1"])).unwrap();
+        assert!(out.join("a/1").is_file() && !out.join("b").exists());
+        let hidden: Vec<_> = fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.'))
+            .collect();
+        assert!(hidden.is_empty(), "{hidden:?}");
+        // A file where the directory should be is refused.
+        let f = d.join("file");
+        fs::write(&f, b"keep").unwrap();
+        assert!(replace_dir(&f, Some(true), fill(&["x"])).is_err());
+        assert_eq!(fs::read(&f).unwrap(), b"keep");
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn output_checks_name_the_path() {
+        let d = scratch("check");
+        check_output(&d.join("t.bin")).unwrap();
+        let e = check_output(&d.join("missing/t.bin"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing"), "{e}");
+        let e = check_output(&d).unwrap_err().to_string();
+        assert!(e.contains("directory"), "{e}");
+        assert!(
+            fs::read_dir(&d).unwrap().next().is_none(),
+            "probe left behind"
+        );
         let _ = fs::remove_dir_all(&d);
     }
 }

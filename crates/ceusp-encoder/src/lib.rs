@@ -140,6 +140,25 @@ pub enum EncoderError {
     },
     /// The image format is not supported.
     UnsupportedImage(String),
+    /// The image announces more pixels than [`preprocess::MAX_IMAGE_PIXELS`] (refused
+    /// from its header, before decoding: a decompression bomb costs nothing).
+    ImageTooLarge {
+        /// The file, when known.
+        path: Option<PathBuf>,
+        /// Announced width, pixels.
+        width: u64,
+        /// Announced height, pixels.
+        height: u64,
+        /// The cap, pixels.
+        limit: u64,
+    },
+    /// The frame has nothing to match: too small, or flat ([`preprocess::check_content`]).
+    NoContent {
+        /// The file, when known.
+        path: Option<PathBuf>,
+        /// What is missing.
+        reason: String,
+    },
     /// tract rejected the model (unsupported operator, malformed graph, …).
     Model {
         /// The model file.
@@ -207,6 +226,21 @@ impl EncoderError {
                 path: Some(p.to_path_buf()),
                 error,
             },
+            EncoderError::ImageTooLarge {
+                width,
+                height,
+                limit,
+                ..
+            } => EncoderError::ImageTooLarge {
+                path: Some(p.to_path_buf()),
+                width,
+                height,
+                limit,
+            },
+            EncoderError::NoContent { reason, .. } => EncoderError::NoContent {
+                path: Some(p.to_path_buf()),
+                reason,
+            },
             e => e,
         }
     }
@@ -226,6 +260,25 @@ impl fmt::Display for EncoderError {
                 message,
             } => write!(f, "corrupt image: {message}"),
             EncoderError::UnsupportedImage(m) => write!(f, "unsupported image: {m}"),
+            EncoderError::ImageTooLarge {
+                path,
+                width,
+                height,
+                limit,
+            } => write!(
+                f,
+                "{}image too large ({width}×{height} > {limit} pixels)",
+                path.as_ref()
+                    .map(|p| format!("{}: ", p.display()))
+                    .unwrap_or_default()
+            ),
+            EncoderError::NoContent { path, reason } => write!(
+                f,
+                "{}no content: {reason}",
+                path.as_ref()
+                    .map(|p| format!("{}: ", p.display()))
+                    .unwrap_or_default()
+            ),
             EncoderError::Model { path, message } => {
                 write!(f, "{}: model rejected by tract: {message}", path.display())
             }
@@ -264,6 +317,8 @@ impl ceusp_edge::Error for EncoderError {
             EncoderError::MissingFile(_) => ErrorKind::InvalidInput,
             EncoderError::Io { .. } | EncoderError::Run(_) => ErrorKind::Other,
             EncoderError::BadImage { .. } => ErrorKind::Corrupt,
+            EncoderError::ImageTooLarge { .. } => ErrorKind::Capacity,
+            EncoderError::NoContent { .. } => ErrorKind::InvalidInput,
             EncoderError::UnsupportedImage(_) | EncoderError::Model { .. } => {
                 ErrorKind::Unsupported
             }
@@ -524,8 +579,9 @@ impl Encoder {
     }
 
     /// Descriptor of an image file.
+    /// A frame without content (too small, flat) is [`EncoderError::NoContent`].
     pub fn encode_path(&self, path: &Path) -> Result<Vec<f32>, EncoderError> {
-        self.encode(&preprocess::load(path)?)
+        self.encode(&preprocess::load_frame(path)?)
     }
 
     /// Descriptor of a posed frame, rectified to a north-up nadir view first
@@ -537,7 +593,7 @@ impl Encoder {
         camera: &str,
         options: preprocess::RectifyOptions,
     ) -> Result<(Vec<f32>, ceusp_edge::rectify::GroundView), EncoderError> {
-        let img = preprocess::load(path)?;
+        let img = preprocess::load_frame(path)?;
         let (rgb, view) =
             preprocess::rectified(&img, pose, camera, options).map_err(|e| e.with_path(path))?;
         let resized = preprocess::rgb_resized(&DynamicImage::ImageRgb8(rgb), self.contract.size);

@@ -46,7 +46,85 @@ pub fn exif_orientation(bytes: &[u8]) -> image::metadata::Orientation {
     }
 }
 
+/// Decodes an image file, then checks that it has content ([`check_content`]): what the
+/// encoder's file paths use, so a 1×1, a 1×5000 or an all-black frame is a typed
+/// [`EncoderError::NoContent`], not a confident-looking fix.
+pub fn load_frame(path: &Path) -> Result<DynamicImage, EncoderError> {
+    let img = load(path)?;
+    check_content(&img).map_err(|e| e.with_path(path))?;
+    Ok(img)
+}
+
+/// Shortest image side accepted as a frame, pixels: below it there is nothing to match.
+pub const MIN_SIDE_PX: u32 = 16;
+
+/// Lowest luminance standard deviation of a frame, 8-bit grey levels: below it the
+/// frame is flat (lens cap, black or white frame, fog), and every tile scores alike.
+pub const MIN_LUMA_STD: f64 = 1.0;
+
+/// Whether a decoded frame can carry content: both sides ≥ [`MIN_SIDE_PX`] and a
+/// luminance spread ≥ [`MIN_LUMA_STD`] (sampled on a grid of at most 256×256 points).
+pub fn check_content(img: &DynamicImage) -> Result<(), EncoderError> {
+    use image::GenericImageView;
+    let (w, h) = img.dimensions();
+    let no = |reason: String| EncoderError::NoContent { path: None, reason };
+    if w.min(h) < MIN_SIDE_PX {
+        return Err(no(format!(
+            "{w}×{h} px: a side under {MIN_SIDE_PX} px carries nothing to match"
+        )));
+    }
+    let (sx, sy) = (w.div_ceil(256).max(1), h.div_ceil(256).max(1));
+    let (mut n, mut sum, mut sum2) = (0f64, 0f64, 0f64);
+    for y in (0..h).step_by(sy as usize) {
+        for x in (0..w).step_by(sx as usize) {
+            let p = img.get_pixel(x, y).0;
+            let l = 0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64;
+            n += 1.0;
+            sum += l;
+            sum2 += l * l;
+        }
+    }
+    let mean = sum / n;
+    let std = (sum2 / n - mean * mean).max(0.0).sqrt();
+    if std < MIN_LUMA_STD {
+        return Err(no(format!(
+            "flat image: luminance standard deviation {std:.2} < {MIN_LUMA_STD} grey levels"
+        )));
+    }
+    Ok(())
+}
+
+/// Largest image accepted, in pixels (64 Mi). A header can announce gigapixels in a few
+/// bytes (a decompression bomb); the size is checked from the header, before decoding.
+pub const MAX_IMAGE_PIXELS: u64 = 64 << 20;
+
+/// The announced size of an encoded image, refused when over [`MAX_IMAGE_PIXELS`].
+/// Formats whose size cannot be read up front are left to the decoder.
+fn check_announced_size(bytes: &[u8]) -> Result<(), EncoderError> {
+    let Ok(reader) = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()
+    else {
+        return Ok(());
+    };
+    if let Ok((w, h)) = reader.into_dimensions() {
+        too_large(w as u64, h as u64)?;
+    }
+    Ok(())
+}
+
+fn too_large(width: u64, height: u64) -> Result<(), EncoderError> {
+    if width * height > MAX_IMAGE_PIXELS {
+        return Err(EncoderError::ImageTooLarge {
+            path: None,
+            width,
+            height,
+            limit: MAX_IMAGE_PIXELS,
+        });
+    }
+    Ok(())
+}
+
 fn decode_pixels(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
+    check_announced_size(bytes)?;
     if bytes.starts_with(&[0xFF, 0xD8]) && !jpeg_ends_after_last_scan(bytes) {
         return Err(EncoderError::BadImage {
             path: None,
@@ -61,9 +139,6 @@ fn decode_pixels(bytes: &[u8]) -> Result<DynamicImage, EncoderError> {
     image::load_from_memory(bytes).map_err(EncoderError::from_image)
 }
 
-/// Largest JPEG accepted, in pixels (a 16-bit header can announce 4 gigapixels).
-pub const MAX_JPEG_PIXELS: u64 = 64 << 20;
-
 /// Decodes a JPEG with libjpeg (mozjpeg, a libjpeg-turbo fork, built from source): the
 /// same integer IDCT, fancy upsampling and colour conversion as the libjpeg-turbo inside
 /// Pillow, so decoded pixels equal the training side's bit for bit (the pure-Rust
@@ -77,8 +152,13 @@ fn decode_jpeg_libjpeg(bytes: &[u8]) -> Result<Option<RgbImage>, EncoderError> {
         path: None,
         message,
     };
-    let result = std::panic::catch_unwind(|| -> Result<Option<RgbImage>, String> {
-        let d = mozjpeg::Decompress::new_mem(bytes).map_err(|e| e.to_string())?;
+    enum Fail {
+        Message(String),
+        TooLarge(u64, u64),
+    }
+    let result = std::panic::catch_unwind(|| -> Result<Option<RgbImage>, Fail> {
+        let msg = |e: std::io::Error| Fail::Message(e.to_string());
+        let d = mozjpeg::Decompress::new_mem(bytes).map_err(msg)?;
         if matches!(
             d.color_space(),
             mozjpeg::ColorSpace::JCS_CMYK | mozjpeg::ColorSpace::JCS_YCCK
@@ -86,22 +166,25 @@ fn decode_jpeg_libjpeg(bytes: &[u8]) -> Result<Option<RgbImage>, EncoderError> {
             return Ok(None);
         }
         let (w, h) = (d.width() as u64, d.height() as u64);
-        if w == 0 || h == 0 || w * h > MAX_JPEG_PIXELS {
-            return Err(format!(
-                "JPEG of {w}×{h} pixels (at most {MAX_JPEG_PIXELS} accepted)"
-            ));
+        if w == 0 || h == 0 {
+            return Err(Fail::Message(format!("JPEG of {w}×{h} pixels")));
         }
-        let mut started = d.rgb().map_err(|e| e.to_string())?;
+        // Checked again on libjpeg's own reading of the header.
+        if w * h > MAX_IMAGE_PIXELS {
+            return Err(Fail::TooLarge(w, h));
+        }
+        let mut started = d.rgb().map_err(msg)?;
         let (w, h) = (started.width() as u32, started.height() as u32);
-        let flat: Vec<u8> = started.read_scanlines().map_err(|e| e.to_string())?;
-        started.finish().map_err(|e| e.to_string())?;
-        RgbImage::from_raw(w, h, flat)
-            .map(Some)
-            .ok_or_else(|| "JPEG decoder returned fewer rows than the header".to_string())
+        let flat: Vec<u8> = started.read_scanlines().map_err(msg)?;
+        started.finish().map_err(msg)?;
+        RgbImage::from_raw(w, h, flat).map(Some).ok_or_else(|| {
+            Fail::Message("JPEG decoder returned fewer rows than the header".to_string())
+        })
     });
     match result {
         Ok(Ok(img)) => Ok(img),
-        Ok(Err(message)) => Err(bad(format!("JPEG: {message}"))),
+        Ok(Err(Fail::TooLarge(w, h))) => too_large(w, h).map(|()| None),
+        Ok(Err(Fail::Message(message))) => Err(bad(format!("JPEG: {message}"))),
         Err(payload) => {
             let message = payload
                 .downcast_ref::<String>()
@@ -318,9 +401,19 @@ mod tests {
         let mut zero = full.clone();
         let sof = marker(&zero, 0xC0);
         zero[sof + 5..sof + 9].copy_from_slice(&[0, 0, 0, 0]);
-        // A frame header announcing 65535 × 65535 pixels (over MAX_JPEG_PIXELS).
+        // A frame header announcing 65535 × 65535 pixels (over MAX_IMAGE_PIXELS): refused
+        // from the header as too large, not decoded.
         let mut huge = full.clone();
         huge[sof + 5..sof + 9].copy_from_slice(&[0xFF; 4]);
+        match decode(&huge) {
+            Err(EncoderError::ImageTooLarge {
+                width: 65535,
+                height: 65535,
+                limit: MAX_IMAGE_PIXELS,
+                ..
+            }) => {}
+            other => panic!("huge: {other:?}"),
+        }
         // An unsupported precision (libjpeg fails inside its error handler).
         let mut precision = full.clone();
         precision[sof + 4] = 3;
@@ -328,12 +421,7 @@ mod tests {
         let mut dht = full.clone();
         let d = marker(&dht, 0xC4);
         dht[d + 2..d + 4].copy_from_slice(&[0, 1]);
-        for (name, bytes) in [
-            ("zero", zero),
-            ("huge", huge),
-            ("precision", precision),
-            ("dht", dht),
-        ] {
+        for (name, bytes) in [("zero", zero), ("precision", precision), ("dht", dht)] {
             match decode(&bytes) {
                 Err(EncoderError::BadImage { message, .. }) => {
                     assert!(message.starts_with("JPEG: "), "{name}: {message}")
@@ -354,5 +442,105 @@ mod tests {
         let img = decode(&out.into_inner()).unwrap().to_rgb8();
         assert_eq!(img.dimensions(), (24, 16));
         assert!(img.pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2]));
+    }
+
+    /// `jpeg` with an EXIF APP1 segment carrying only the orientation tag (0x0112).
+    fn with_orientation(jpeg: &[u8], orientation: u16) -> Vec<u8> {
+        let mut tiff = b"II*\0".to_vec();
+        tiff.extend(8u32.to_le_bytes()); // first IFD right after the header
+        tiff.extend(1u16.to_le_bytes()); // one entry
+        tiff.extend(0x0112u16.to_le_bytes()); // Orientation
+        tiff.extend(3u16.to_le_bytes()); // SHORT
+        tiff.extend(1u32.to_le_bytes()); // one value
+        tiff.extend(orientation.to_le_bytes());
+        tiff.extend([0, 0]); // value padding
+        tiff.extend(0u32.to_le_bytes()); // no next IFD
+        let payload = [b"Exif\0\0".as_slice(), &tiff].concat();
+        let len = (payload.len() + 2) as u16;
+        [
+            &jpeg[..2],
+            &[0xFF, 0xE1],
+            &len.to_be_bytes(),
+            &payload,
+            &jpeg[2..],
+        ]
+        .concat()
+    }
+
+    /// The pixels a camera stores for an upright view `d` under EXIF `orientation`,
+    /// from the tag's definition (where stored row 0 and column 0 are shown), written
+    /// independently of the `image` crate's transforms.
+    fn stored_for(d: &RgbImage, orientation: u16) -> RgbImage {
+        let (w, h) = d.dimensions();
+        let px = |x: u32, y: u32| *d.get_pixel(x, y);
+        match orientation {
+            1 => d.clone(),
+            2 => RgbImage::from_fn(w, h, |x, y| px(w - 1 - x, y)),
+            3 => RgbImage::from_fn(w, h, |x, y| px(w - 1 - x, h - 1 - y)),
+            4 => RgbImage::from_fn(w, h, |x, y| px(x, h - 1 - y)),
+            // Stored is h wide and w tall: stored (c, r) is shown at…
+            5 => RgbImage::from_fn(h, w, |c, r| px(r, c)), // row 0 left, column 0 top
+            6 => RgbImage::from_fn(h, w, |c, r| px(w - 1 - r, c)), // row 0 right, column 0 top
+            7 => RgbImage::from_fn(h, w, |c, r| px(w - 1 - r, h - 1 - c)), // right, bottom
+            8 => RgbImage::from_fn(h, w, |c, r| px(r, h - 1 - c)), // left, bottom
+            _ => unreachable!(),
+        }
+    }
+
+    #[test]
+    fn exif_orientation_turns_all_eight_upright() {
+        // Not square, and no symmetry: a red left third, a green top quarter, a blue
+        // ramp left to right. Any wrong flip or turn moves a block.
+        let (w, h) = (64, 40);
+        let upright = RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([
+                if x < w / 3 { 255 } else { 0 },
+                if y < h / 4 { 255 } else { 0 },
+                (x * 255 / (w - 1)) as u8,
+            ])
+        });
+        for orientation in 1..=8u16 {
+            let mut out = std::io::Cursor::new(Vec::new());
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 100)
+                .encode_image(&stored_for(&upright, orientation))
+                .unwrap();
+            let bytes = with_orientation(&out.into_inner(), orientation);
+            let got = decode(&bytes).unwrap().to_rgb8();
+            assert_eq!(got.dimensions(), (w, h), "orientation {orientation}");
+            let diff: f64 = got
+                .as_raw()
+                .iter()
+                .zip(upright.as_raw())
+                .map(|(&a, &b)| (a as f64 - b as f64).abs())
+                .sum::<f64>()
+                / got.as_raw().len() as f64;
+            // JPEG at quality 100 differs by a level or two; a wrong transform by ~80.
+            assert!(diff < 4.0, "orientation {orientation}: mean |Δ| {diff:.1}");
+        }
+    }
+
+    #[test]
+    fn content_free_frames_are_refused() {
+        let flat = DynamicImage::ImageRgb8(RgbImage::from_pixel(64, 64, image::Rgb([0, 0, 0])));
+        let thin = DynamicImage::ImageRgb8(RgbImage::from_fn(1, 5000, |_, y| {
+            image::Rgb([(y % 256) as u8, 0, 0])
+        }));
+        let dot = DynamicImage::ImageRgb8(RgbImage::new(1, 1));
+        for (name, img) in [("flat", flat), ("thin", thin), ("dot", dot)] {
+            assert!(
+                matches!(check_content(&img), Err(EncoderError::NoContent { .. })),
+                "{name}"
+            );
+        }
+        // A faint texture (±2 levels) and a 16 px frame pass.
+        let faint = DynamicImage::ImageRgb8(RgbImage::from_fn(300, 200, |x, y| {
+            let v = 128 + ((x / 3 + y / 5) % 5) as u8 - 2;
+            image::Rgb([v, v, v])
+        }));
+        check_content(&faint).unwrap();
+        let small = DynamicImage::ImageRgb8(RgbImage::from_fn(16, 16, |x, _| {
+            image::Rgb([(x * 16) as u8, 0, 0])
+        }));
+        check_content(&small).unwrap();
     }
 }

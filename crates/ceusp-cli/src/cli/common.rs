@@ -51,6 +51,120 @@ pub fn sha256_file(path: &Path) -> Result<[u8; 32], ceusp_cli::fsio::FileError> 
     Ok(hasher.finalize().into())
 }
 
+/// `--allow-model-mismatch`, shared by the commands that take a model and a table.
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct ModelTableArgs {
+    /// Use the model even if its SHA-256 differs from the one the table was built with
+    /// (another model's descriptors give wrong fixes, often tens of metres off).
+    #[arg(long)]
+    pub allow_model_mismatch: bool,
+}
+
+impl ModelTableArgs {
+    /// Whether `model` is the one `table` was built with: `Some(true)`, `Some(false)`
+    /// (an error unless `--allow-model-mismatch`, then a warning), or `None` when the
+    /// table records no model (all-zero hash). Checked before any frame is encoded.
+    pub fn check(
+        &self,
+        model: &Path,
+        table_path: &Path,
+        table: &ceusp_edge::table::TableView<'_>,
+    ) -> Result<Option<bool>, Box<dyn std::error::Error>> {
+        let recorded = ceusp_edge::table::Gallery::meta(table).model_sha256;
+        if recorded == [0; 32] {
+            return Ok(None);
+        }
+        let sha = sha256_file(model)?;
+        if recorded == sha {
+            return Ok(Some(true));
+        }
+        let what = format!(
+            "{} was built with model sha256 {}…, not {} ({}…)",
+            table_path.display(),
+            &hex(&recorded)[..16],
+            model.display(),
+            &hex(&sha)[..16]
+        );
+        if !self.allow_model_mismatch {
+            return Err(format!(
+                "{what}: another model's descriptors give wrong fixes; rebuild the table with \
+                 this model, or pass --allow-model-mismatch"
+            )
+            .into());
+        }
+        eprintln!("warning: {what} (--allow-model-mismatch)");
+        Ok(Some(false))
+    }
+}
+
+/// clap value parsers for numeric flags: NaN, infinities and out-of-range values are
+/// refused at parse time, and clap's message names the flag
+/// (`invalid value 'nan' for '--odometry-sigma <ODOMETRY_SIGMA>': …`).
+pub mod num {
+    fn parse<T: std::str::FromStr + Into<f64> + Copy>(s: &str) -> Result<(T, f64), String> {
+        let v: T = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}` is not a number"))?;
+        let x: f64 = v.into();
+        if !x.is_finite() {
+            return Err(format!("{s} is not a finite number"));
+        }
+        Ok((v, x))
+    }
+
+    /// A finite number > 0.
+    pub fn positive(s: &str) -> Result<f64, String> {
+        match parse::<f64>(s)? {
+            (v, x) if x > 0.0 => Ok(v),
+            _ => Err(format!("must be > 0, got {s}")),
+        }
+    }
+
+    /// A finite number ≥ 0.
+    pub fn non_negative(s: &str) -> Result<f64, String> {
+        match parse::<f64>(s)? {
+            (v, x) if x >= 0.0 => Ok(v),
+            _ => Err(format!("must be ≥ 0, got {s}")),
+        }
+    }
+
+    /// A rate in (0, 1].
+    pub fn rate(s: &str) -> Result<f32, String> {
+        match parse::<f32>(s)? {
+            (v, x) if x > 0.0 && x <= 1.0 => Ok(v),
+            _ => Err(format!("must be a rate in (0, 1], got {s}")),
+        }
+    }
+
+    /// A cosine margin in [0, 2] (the difference of two cosines).
+    pub fn margin(s: &str) -> Result<f32, String> {
+        match parse::<f32>(s)? {
+            (v, x) if (0.0..=2.0).contains(&x) => Ok(v),
+            _ => Err(format!("must be a cosine margin in [0, 2], got {s}")),
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        #[test]
+        fn non_finite_and_out_of_range_are_refused() {
+            for bad in ["nan", "NaN", "inf", "-inf", "1e400", "-1", "0", "x", ""] {
+                assert!(super::positive(bad).is_err(), "{bad}");
+            }
+            assert_eq!(super::positive("1e3"), Ok(1000.0));
+            assert_eq!(super::non_negative("0"), Ok(0.0));
+            assert!(super::non_negative("-0.1").is_err());
+            for bad in ["2", "0", "-0.5", "nan", "1.0001"] {
+                assert!(super::rate(bad).is_err(), "{bad}");
+            }
+            assert_eq!(super::rate("1"), Ok(1.0));
+            assert!(super::margin("2.5").is_err() && super::margin("nan").is_err());
+            assert_eq!(super::margin("0"), Ok(0.0));
+        }
+    }
+}
+
 /// Lower-case hex of a hash.
 pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
@@ -66,7 +180,7 @@ pub struct PoseArgs {
     pub pose: Option<std::path::PathBuf>,
     /// Ground side of the rectified view, metres (default: the camera's nadir footprint
     /// at the frame's height).
-    #[arg(long)]
+    #[arg(long, value_parser = num::positive)]
     pub footprint_m: Option<f64>,
 }
 
@@ -82,6 +196,7 @@ impl PoseArgs {
         Box<dyn std::error::Error>,
     > {
         if let Some(f) = self.footprint_m {
+            // Also parsed with `num::positive`; checked here for callers that build it.
             if !(f.is_finite() && f > 0.0) {
                 return Err(format!("--footprint-m must be a finite number > 0, got {f}").into());
             }

@@ -59,7 +59,10 @@ pub fn run(args: DemoArgs) -> Result<(), Box<dyn std::error::Error>> {
             data.display()
         );
         let pb = bar(spec.train + spec.test, "locations");
-        generate_dataset(&spec, &data, &|done, _| pb.set_position(done as u64))?;
+        // The demo's own folder: a run cut short left no GPS file, so it is replaced whole.
+        ceusp_cli::fsio::replace_dir(&data, Some(true), |dir| {
+            generate_dataset(&spec, dir, &|done, _| pb.set_position(done as u64))
+        })?;
         pb.finish_and_clear();
     } else {
         eprintln!("1/4 sim area: reusing {}", data.display());

@@ -40,6 +40,10 @@ pub struct EvalArgs {
     /// Rectify the queries from their gimbal poses first.
     #[command(flatten)]
     pub pose: PoseArgs,
+    /// Score the queries that have a gallery tile of their location and report the rest
+    /// (without it, an incomplete gallery is an error).
+    #[arg(long)]
+    pub allow_missing: bool,
 }
 
 /// One model file as measured.
@@ -109,8 +113,11 @@ pub struct ShiftRow {
 pub struct EvalRun {
     /// Dataset root.
     pub dataset: String,
-    /// Queries and gallery images.
+    /// Query images found.
     pub queries: usize,
+    /// Queries scored: those with a gallery tile of their location (all of them unless
+    /// `--allow-missing`).
+    pub queries_scored: usize,
     /// Gallery images.
     pub gallery: usize,
     /// The models.
@@ -198,6 +205,25 @@ pub fn evaluate(
     let t0 = Instant::now();
     let mut split = Split::denseuav(&args.dataset)?;
     split.every_nth_query(args.every);
+    let unscorable = split.unscorable_queries();
+    if let Some(first) = unscorable.first() {
+        let what = format!(
+            "{} of {} queries have no gallery tile of their location (e.g. {}, location {}): \
+             the gallery is incomplete",
+            unscorable.len(),
+            split.queries.len(),
+            first.path.display(),
+            first.location
+        );
+        if !args.allow_missing {
+            return Err(format!("{what}; pass --allow-missing to score the other queries").into());
+        }
+        eprintln!(
+            "warning: {what}; scoring the other {} (--allow-missing)",
+            split.queries.len() - unscorable.len()
+        );
+    }
+    let queries_scored = split.queries.len() - unscorable.len();
     let (poses, options) = args.pose.load()?;
     let rectify = poses.as_ref().map(|p| (p, options));
     let f32_path = bundled_or(&args.model, BUNDLED_F32);
@@ -330,6 +356,7 @@ pub fn evaluate(
     Ok(EvalRun {
         dataset: args.dataset.display().to_string(),
         queries: split.queries.len(),
+        queries_scored,
         gallery: split.gallery.len(),
         models,
         tables,
@@ -418,8 +445,8 @@ pub fn run(args: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Ok(());
     }
     println!(
-        "{} queries × {} gallery tiles, {:.0} s\n",
-        run.queries, run.gallery, run.seconds
+        "{} queries found, {} scored × {} gallery tiles, {:.0} s\n",
+        run.queries, run.queries_scored, run.gallery, run.seconds
     );
     print!("{}", markdown_table(&run));
     println!();

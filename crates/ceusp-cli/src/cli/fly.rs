@@ -11,7 +11,7 @@ use ceusp_edge::track::Decision;
 use clap::Args;
 use plotters::prelude::*;
 
-use super::common::open_encoder;
+use super::common::{num, open_encoder, ModelTableArgs};
 use super::progress::bar;
 
 /// `ceusp fly --model M --table T --flight DIR [--out DIR]`.
@@ -35,13 +35,13 @@ pub struct FlyArgs {
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     /// Target false-fix rate of the calibrated threshold.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = num::rate)]
     pub max_false_fix_rate: f32,
     /// The tracker's confidence threshold for using a fix (cosine margin).
-    #[arg(long)]
+    #[arg(long, value_parser = num::margin)]
     pub min_confidence: Option<f32>,
     /// A fix farther than this from the truth counts as false, metres.
-    #[arg(long, default_value_t = FlyOptions::default().false_fix_m)]
+    #[arg(long, default_value_t = FlyOptions::default().false_fix_m, value_parser = num::positive)]
     pub false_fix_m: f64,
     /// A bad stretch, frames START..END: the summary says how soon after it the track is
     /// back within `--false-fix-m` (e.g. the frames over a `ceusp sim flight --tile-gap`).
@@ -52,16 +52,22 @@ pub struct FlyArgs {
     pub blur_segment: bool,
     /// Feed the tracker the autopilot's velocity, simulated from the trajectory with this
     /// noise per axis (m/s): dead reckoning through stretches without fixes.
-    #[arg(long)]
+    #[arg(long, value_parser = num::positive)]
     pub odometry_sigma: Option<f64>,
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
+    /// The model/table check.
+    #[command(flatten)]
+    pub model_table: ModelTableArgs,
 }
 
 /// Runs `ceusp fly`.
 pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let table = ceusp_cli::fsio::read_table(&args.table)?;
+    let view = ceusp_edge::table::TableView::parse(&table)
+        .map_err(|e| format!("{}: {e}", args.table.display()))?;
+    let matches_table = args.model_table.check(&args.model, &args.table, &view)?;
     let frames = flight::read_trajectory(&args.flight)?;
     let encoder = open_encoder(&args.model, args.size)?;
     let mut opts = FlyOptions {
@@ -109,7 +115,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let run = flight::fly(&table, &frames, &d, &opts)?;
     let summary = flight::summarize(&run, &opts);
     let out = args.out.clone().unwrap_or_else(|| args.flight.clone());
-    std::fs::create_dir_all(&out)?;
+    ceusp_cli::fsio::create_dir_all(&out)?;
     ceusp_cli::fsio::write_atomic(&out.join("frames.csv"), frames_csv(&run).as_bytes())?;
     trajectory_svg(&out.join("trajectory.svg"), &run)?;
     let recovery = args
@@ -118,6 +124,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
         .map(|s| (s.clone(), flight::recovery_s(&run, s, opts.false_fix_m)));
     let mut json = serde_json::to_value(&summary)?;
     json["min_confidence"] = serde_json::json!(opts.tracker.min_confidence);
+    json["model_matches_table"] = serde_json::json!(matches_table);
     if let Some((s, r)) = &recovery {
         json["segment"] = serde_json::json!([s.start, s.end]);
         json["segment_blurred"] = serde_json::json!(args.blur_segment);

@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use ceusp_cli::eval;
 use ceusp_edge::localize::Localizer;
 use ceusp_edge::search::{top_k, TopK};
-use ceusp_edge::table::{Gallery, TableView};
+use ceusp_edge::table::TableView;
 use clap::Args;
 
-use super::common::{hex, open_encoder, sha256_file, PoseArgs};
+use super::common::{open_encoder, ModelTableArgs, PoseArgs};
 
 /// Candidates the localizer sees per frame.
 const K: usize = 16;
@@ -35,22 +35,16 @@ pub struct LocateArgs {
     /// matched ground point and the drone.
     #[command(flatten)]
     pub pose: PoseArgs,
+    /// The model/table check.
+    #[command(flatten)]
+    pub model_table: ModelTableArgs,
 }
 
 /// Runs `ceusp locate`.
 pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
     let bytes = ceusp_cli::fsio::read_table(&args.table)?;
     let table = TableView::parse(&bytes).map_err(|e| format!("{}: {e}", args.table.display()))?;
-    let sha = sha256_file(&args.model)?;
-    let recorded = table.meta().model_sha256;
-    if recorded != [0; 32] && recorded != sha {
-        eprintln!(
-            "warning: the table was built with model sha256 {}…, not {} ({}…)",
-            &hex(&recorded)[..16],
-            args.model.display(),
-            &hex(&sha)[..16]
-        );
-    }
+    let matches_table = args.model_table.check(&args.model, &args.table, &table)?;
     let (poses, options) = args.pose.load()?;
     let encoder = open_encoder(&args.model, args.size)?;
     let localizer = Localizer::default();
@@ -100,6 +94,7 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                     "score": fix.score,
                     "confidence": fix.confidence,
                     "support": fix.support,
+                    "model_matches_table": matches_table,
                 })
             ),
             Ok((fix, drone)) => println!(

@@ -65,63 +65,61 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
     args.pose.pose = Some(pose_file.clone());
     let (poses, options) = args.pose.load()?;
     let poses = poses.ok_or("no pose table")?;
-    if args.out.exists() && fs::read_dir(&args.out)?.next().is_some() {
-        return Err(format!(
-            "{} exists and is not empty; nothing written",
-            args.out.display()
-        )
-        .into());
-    }
     let files = walk(&root)?;
     let out_abs = std::path::absolute(&args.out)?;
     if out_abs.starts_with(&root) {
         return Err(format!("--out {} lies inside the dataset", args.out.display()).into());
     }
-    fs::create_dir_all(&out_abs)?;
 
     let progress = bar(files.len(), "files");
     let skip = args.skip_bad_poses;
-    let outcomes: Vec<Option<Outcome>> = files
-        .par_iter()
-        .map(|src| {
-            let r = copy_one(
-                src,
-                &root,
-                &out_abs,
-                &pose_file,
-                &poses,
-                options,
-                args.quality,
-                skip,
-            );
-            progress.inc(1);
-            r
-        })
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
-    progress.finish_and_clear();
-    let (mut rectified, mut linked) = (0, 0);
-    let mut skipped = Vec::new();
-    for (file, o) in files.iter().zip(&outcomes) {
-        match o {
-            Some(Outcome::Rectified) => rectified += 1,
-            Some(Outcome::Linked) => linked += 1,
-            Some(Outcome::Skipped(why)) => skipped.push((file, why)),
-            None => {}
+    // Into a staging directory, renamed to `--out` when complete (a non-empty `--out` is
+    // refused first): an interrupted run leaves nothing half-written.
+    let (rectified, linked, skipped) = ceusp_cli::fsio::replace_dir(&out_abs, None, |dir| {
+        let outcomes: Vec<Option<Outcome>> = files
+            .par_iter()
+            .map(|src| {
+                let r = copy_one(
+                    src,
+                    &root,
+                    dir,
+                    &pose_file,
+                    &poses,
+                    options,
+                    args.quality,
+                    skip,
+                );
+                progress.inc(1);
+                r
+            })
+            .collect::<Result<_, _>>()
+            .map_err(|e| e.to_string())?;
+        progress.finish_and_clear();
+        let (mut rectified, mut linked) = (0, 0);
+        let mut skipped = Vec::new();
+        for (file, o) in files.iter().zip(outcomes) {
+            match o {
+                Some(Outcome::Rectified) => rectified += 1,
+                Some(Outcome::Linked) => linked += 1,
+                Some(Outcome::Skipped(why)) => skipped.push((file, why)),
+                None => {}
+            }
         }
-    }
+        // Checked before the copy is published: a pose file naming frames that are not
+        // there leaves no output.
+        if rectified + skipped.len() != poses.len() {
+            return Err(format!(
+                "{} of the {} frames in {} were found under {}",
+                rectified + skipped.len(),
+                poses.len(),
+                pose_file.display(),
+                root.display()
+            ));
+        }
+        Ok((rectified, linked, skipped))
+    })?;
     for (file, why) in &skipped {
         eprintln!("left out {}: {why}", file.display());
-    }
-    if rectified + skipped.len() != poses.len() {
-        return Err(format!(
-            "{} of the {} frames in {} were found under {}",
-            rectified + skipped.len(),
-            poses.len(),
-            pose_file.display(),
-            root.display()
-        )
-        .into());
     }
     println!(
         "{rectified} frames rectified, {} left out (bad pose), {linked} other files linked → {}",

@@ -168,7 +168,7 @@ fn cdf(errors: &[f64], max_m: f64) -> Vec<(f64, f64)> {
 
 /// Writes the SVGs and report.md for `run` into `out`.
 pub fn write_report(run: &EvalRun, out: &Path) -> PlotResult {
-    std::fs::create_dir_all(out)?;
+    ceusp_cli::fsio::create_dir_all(out)?;
     let names: Vec<String> = run.configs.iter().map(|c| c.name.clone()).collect();
     let recall: Vec<(String, Vec<(f64, f64)>)> = run
         .configs
@@ -274,9 +274,9 @@ pub fn write_report(run: &EvalRun, out: &Path) -> PlotResult {
     let mut md = String::new();
     md += "# Quantization accuracy report\n\n";
     md += &format!(
-        "Dataset `{}`: {} drone queries against {} satellite tiles (DenseUAV protocol). Written by \
-         `ceusp report` in {:.0} s; the numbers are in `eval.json`.\n\n",
-        run.dataset, run.queries, run.gallery, run.seconds
+        "Dataset `{}`: {} drone queries ({} scored) against {} satellite tiles (DenseUAV \
+         protocol). Written by `ceusp report` in {:.0} s; the numbers are in `eval.json`.\n\n",
+        run.dataset, run.queries, run.queries_scored, run.gallery, run.seconds
     );
     md += "## Float vs int8, side by side\n\n";
     md += "Metrics in %, except the median top-1 error. *Model*: the encoder's precision; *f32 descriptors*: \
@@ -366,7 +366,7 @@ pub fn run(args: ReportArgs) -> PlotResult {
         every: args.shift_every,
     });
     let run: EvalRun = evaluate(&args.eval, shifts)?;
-    std::fs::create_dir_all(&args.out)?;
+    ceusp_cli::fsio::create_dir_all(&args.out)?;
     ceusp_cli::fsio::write_atomic(
         &args.out.join("eval.json"),
         serde_json::to_string_pretty(&run)?.as_bytes(),

@@ -7,7 +7,9 @@ use ceusp_sim::flight::{render_flight, render_tile_grid, FlightSpec, TileGrid};
 use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 use clap::{Args, Subcommand, ValueEnum};
 
+use super::common::num;
 use super::progress::bar;
+use ceusp_cli::fsio;
 
 /// Parameter presets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -28,7 +30,7 @@ pub struct WorldArgs {
     #[arg(long, value_enum, default_value_t = PresetArg::Default)]
     pub preset: PresetArg,
     /// Side of the square world, metres.
-    #[arg(long)]
+    #[arg(long, value_parser = num::positive)]
     pub area_m: Option<f64>,
     /// Geographic centre of the world as `lat,lon` (default: Hangzhou, 30.32,120.35).
     #[arg(long, value_parser = parse_origin)]
@@ -88,9 +90,13 @@ fn parse_origin(s: &str) -> Result<GeoPoint, String> {
 #[derive(Debug, Args)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SimArgs {
-    /// Output directory (DenseUAV layout).
+    /// Output directory (DenseUAV layout). Written to a staging directory beside it and
+    /// renamed into place when complete.
     #[arg(long, required = true)]
     pub out: Option<PathBuf>,
+    /// Replace a non-empty `--out` whole (without it, a non-empty one is refused).
+    #[arg(long)]
+    pub force: bool,
     /// World and image options.
     #[command(flatten)]
     pub world: WorldArgs,
@@ -122,9 +128,12 @@ pub enum SimMode {
 /// `ceusp sim flight`.
 #[derive(Debug, Args)]
 pub struct FlightArgs {
-    /// Output directory (frames/ and trajectory.csv).
+    /// Output directory (frames/ and trajectory.csv), written as `ceusp sim --out` is.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace a non-empty `--out` whole.
+    #[arg(long)]
+    pub force: bool,
     /// World and image options (use the dataset's to fly over the same world).
     #[command(flatten)]
     pub world: WorldArgs,
@@ -133,16 +142,16 @@ pub struct FlightArgs {
     #[arg(long)]
     pub waypoints: Option<String>,
     /// Ground speed, m/s.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = num::positive)]
     pub speed: f64,
     /// Frames per second.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = num::positive)]
     pub fps: f64,
     /// Satellite tile grid step for the flight's table (`tiles/` + `tiles.csv`), metres.
-    #[arg(long, default_value_t = TileGrid::default().spacing_m)]
+    #[arg(long, default_value_t = TileGrid::default().spacing_m, value_parser = num::positive)]
     pub tile_spacing: f64,
     /// Tiles are rendered within this distance of the path, metres.
-    #[arg(long, default_value_t = TileGrid::default().corridor_m)]
+    #[arg(long, default_value_t = TileGrid::default().corridor_m, value_parser = num::non_negative)]
     pub corridor: f64,
     /// Leave the ground under frames START..END out of the tile grid (a stretch missing
     /// from the table).
@@ -205,7 +214,9 @@ pub fn run(args: SimArgs) -> Result<(), Box<dyn std::error::Error>> {
         out.display()
     );
     let pb = bar(spec.train + spec.test, "locations");
-    let report = generate_dataset(&spec, &out, &|done, _| pb.set_position(done as u64))?;
+    let report = fsio::replace_dir(&out, Some(args.force), |dir| {
+        generate_dataset(&spec, dir, &|done, _| pb.set_position(done as u64))
+    })?;
     pb.finish();
     println!(
         "wrote {} images for {} train + {} test locations (spacing {:.1} m) in {:.1} s \
@@ -233,37 +244,43 @@ fn run_flight(args: FlightArgs) -> Result<(), Box<dyn std::error::Error>> {
     flight.speed_mps = args.speed;
     flight.fps = args.fps;
     let n = ceusp_sim::flight::plan_flight(&spec, &flight)?.len();
+    let grid = TileGrid {
+        spacing_m: args.tile_spacing,
+        corridor_m: args.corridor,
+        gap_frames: args.tile_gap,
+    };
     let pb = bar(n, "frames");
-    let report = render_flight(&spec, &flight, &args.out, &|done, _| {
-        pb.set_position(done as u64)
+    // Frames, trajectory and tiles in one staging directory: all or nothing.
+    let (report, tiles) = fsio::replace_dir(&args.out, Some(args.force), |dir| {
+        let report = render_flight(&spec, &flight, dir, &|done, _| pb.set_position(done as u64))?;
+        pb.finish();
+        let tiles = if args.no_tiles {
+            None
+        } else {
+            let t0 = std::time::Instant::now();
+            let n = ceusp_sim::flight::plan_tile_grid(&spec, &flight, grid)?.len();
+            let tb = bar(n, "tile points");
+            let tiles = render_tile_grid(&spec, &flight, grid, dir, &|done, _| {
+                tb.set_position(done as u64)
+            })?;
+            tb.finish();
+            Some((tiles, n, t0.elapsed().as_secs_f64()))
+        };
+        Ok::<_, Box<dyn std::error::Error>>((report, tiles))
     })?;
-    pb.finish();
     println!(
         "wrote {} frames and trajectory.csv to {} in {:.1} s",
         report.frames,
         args.out.display(),
         report.total_s
     );
-    if !args.no_tiles {
-        let grid = TileGrid {
-            spacing_m: args.tile_spacing,
-            corridor_m: args.corridor,
-            gap_frames: args.tile_gap,
-        };
-        let t0 = std::time::Instant::now();
-        let n = ceusp_sim::flight::plan_tile_grid(&spec, &flight, grid)?.len();
-        let pb = bar(n, "tile points");
-        let tiles = render_tile_grid(&spec, &flight, grid, &args.out, &|done, _| {
-            pb.set_position(done as u64)
-        })?;
-        pb.finish();
+    if let Some((tiles, n, seconds)) = tiles {
         println!(
             "wrote {tiles} satellite tiles ({n} points every {:.0} m within {:.0} m of the path) \
-             and tiles.csv in {:.1} s; build the flight's table with \
+             and tiles.csv in {seconds:.1} s; build the flight's table with \
              `ceusp build-table --tiles {dir} --coords {dir}/tiles.csv --out table.bin`",
             grid.spacing_m,
             grid.corridor_m,
-            t0.elapsed().as_secs_f64(),
             dir = args.out.display()
         );
     }

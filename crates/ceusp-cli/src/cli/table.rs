@@ -53,7 +53,39 @@ pub fn run(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
         .map(PathBuf::as_path)
         .chain(items.iter().map(|i| i.path.as_path()));
     fsio::refuse_output_over_inputs(&args.out, inputs)?;
+    fsio::check_output(&args.out)?;
+    let mut seen = std::collections::HashMap::new();
+    for it in &items {
+        if let Some(other) = seen.insert(it.tile_id, &it.path) {
+            return Err(format!(
+                "tile id {} is given to both {} and {}",
+                it.tile_id,
+                other.display(),
+                it.path.display()
+            )
+            .into());
+        }
+    }
     let encoder = open_encoder(&args.model, args.size)?;
+    // The codec's shape against the model's, before the gallery is encoded.
+    let dim = encoder.contract().descriptor_dim;
+    if let TableCodec::Pca { dims, .. } = args.codec {
+        if dims > dim {
+            return Err(format!(
+                "--codec {}: {dims} components from a {dim}-d descriptor (at most {dim})",
+                args.codec.name()
+            )
+            .into());
+        }
+        if items.len() < 2 {
+            return Err(format!(
+                "--codec {}: a PCA needs at least 2 tiles, the gallery has {}",
+                args.codec.name(),
+                items.len()
+            )
+            .into());
+        }
+    }
     let sha = sha256_file(&args.model)?;
     let pb = bar(items.len(), "tiles");
     let descriptors = eval::encode_items(&encoder, &items, None, &|n| pb.set_position(n as u64))?;

@@ -238,6 +238,19 @@ pub fn fly(
             descriptors.len()
         )));
     }
+    if let Some(sigma) = opts.odometry_sigma_mps {
+        if !(sigma.is_finite() && sigma > 0.0) {
+            return Err(EvalError::BadInput(format!(
+                "odometry sigma must be a finite number > 0 m/s, got {sigma}"
+            )));
+        }
+    }
+    if !(opts.false_fix_m.is_finite() && opts.false_fix_m > 0.0) {
+        return Err(EvalError::BadInput(format!(
+            "the false-fix distance must be a finite number > 0 m, got {}",
+            opts.false_fix_m
+        )));
+    }
     let table = TableView::parse(table_image)?;
     let mut tracker = Tracker::new(opts.tracker)?;
     let mut out = Vec::with_capacity(frames.len());
@@ -254,7 +267,7 @@ pub fn fly(
             );
             let dt = b.time_s - a.time_s;
             let (pa, pb) = (frame.to_local(a.truth), frame.to_local(b.truth));
-            (dt > 0.0 && sigma > 0.0).then(|| Odometry {
+            (dt > 0.0).then(|| Odometry {
                 east_mps: (pb.east_m - pa.east_m) / dt + sigma * noise.next(),
                 north_mps: (pb.north_m - pa.north_m) / dt + sigma * noise.next(),
                 sigma_mps: sigma,

@@ -217,7 +217,7 @@ pub(crate) fn encode_files<T: Sync>(
     elements
         .par_iter()
         .map(|e| {
-            let img = preprocess::load(path(e))?;
+            let img = preprocess::load_frame(path(e))?;
             let rgb = edit(e, preprocess::rgb_resized(&img, size));
             let d = encoder.encode_rgb8(rgb.as_raw())?;
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);

@@ -102,38 +102,75 @@ impl Split {
     }
 
     /// A gallery from a folder of tiles and a CSV of `file,lat,lon[,tile_id]` rows
-    /// (a header row is skipped; file names are relative to `dir`).
+    /// (a first row naming the columns, e.g. `file,lat,lon`, is skipped; a UTF-8 BOM is
+    /// ignored; `tile_id` on every row or on none; ids and files unique; file names are
+    /// relative to `dir`).
     pub fn tiles(dir: &Path, csv: &Path) -> Result<Vec<Item>, EvalError> {
         let text = std::fs::read_to_string(csv).map_err(|source| EvalError::Io {
             path: csv.to_path_buf(),
             source,
         })?;
+        // Spreadsheets write a UTF-8 byte-order mark; it is not part of the first field.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
         let mut out = Vec::new();
+        // Whether rows carry a tile_id: set by the first data row, required of the rest.
+        let mut explicit_ids: Option<(bool, usize)> = None;
+        let mut ids = std::collections::HashMap::<u32, usize>::new();
+        let mut files = std::collections::HashMap::<String, usize>::new();
+        let mut first_row = true;
         for (n, line) in text.lines().enumerate() {
             let line = line.trim();
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
+            let line_no = n + 1;
             let cols: Vec<&str> = line.split(',').map(str::trim).collect();
-            let bad = |why: &str| EvalError::BadCsv {
+            let bad = |why: String| EvalError::BadCsv {
                 path: csv.to_path_buf(),
-                line: n + 1,
-                reason: why.to_owned(),
+                line: line_no,
+                reason: why,
             };
+            let is_header = first_row && is_header_row(&cols);
+            first_row = false;
+            if is_header {
+                continue;
+            }
             if cols.len() < 3 {
-                return Err(bad("expected file,lat,lon[,tile_id]"));
+                return Err(bad("expected file,lat,lon[,tile_id]".into()));
             }
             let (Ok(lat), Ok(lon)) = (cols[1].parse::<f64>(), cols[2].parse::<f64>()) else {
-                if n == 0 {
-                    continue; // header
-                }
-                return Err(bad("latitude/longitude are not numbers"));
+                return Err(bad(format!(
+                    "latitude/longitude `{}`, `{}` are not numbers (a header row must name \
+                     the columns, e.g. file,lat,lon)",
+                    cols[1], cols[2]
+                )));
             };
-            let position = GeoPoint::from_degrees(lat, lon).map_err(|e| bad(&e.to_string()))?;
-            let tile_id = match cols.get(3).filter(|c| !c.is_empty()) {
-                Some(c) => c.parse::<u32>().map_err(|_| bad("tile_id is not a u32"))?,
+            let position = GeoPoint::from_degrees(lat, lon).map_err(|e| bad(e.to_string()))?;
+            let given = cols.get(3).filter(|c| !c.is_empty());
+            match explicit_ids {
+                None => explicit_ids = Some((given.is_some(), line_no)),
+                Some((has, first)) if has != given.is_some() => {
+                    return Err(bad(format!(
+                        "tile_id is given on some rows only (line {first} {}, this line {}): \
+                         give it on every row or on none",
+                        if has { "has one" } else { "has none" },
+                        if has { "has none" } else { "has one" },
+                    )))
+                }
+                Some(_) => {}
+            }
+            let tile_id = match given {
+                Some(c) => c
+                    .parse::<u32>()
+                    .map_err(|_| bad(format!("tile_id `{c}` is not a u32")))?,
                 None => out.len() as u32,
             };
+            if let Some(first) = ids.insert(tile_id, line_no) {
+                return Err(bad(format!("tile_id {tile_id} is also on line {first}")));
+            }
+            if let Some(first) = files.insert(cols[0].to_owned(), line_no) {
+                return Err(bad(format!("file {} is also on line {first}", cols[0])));
+            }
             let path = dir.join(cols[0]);
             if !path.is_file() {
                 return Err(EvalError::MissingFile(path));
@@ -155,6 +192,18 @@ impl Split {
         Ok(out)
     }
 
+    /// Queries whose location has no gallery tile: the metrics cannot score them (they
+    /// have no correct answer), so callers report them rather than silently dropping
+    /// them from the counts.
+    pub fn unscorable_queries(&self) -> Vec<&Item> {
+        let places: std::collections::HashSet<&str> =
+            self.gallery.iter().map(|g| g.location.as_str()).collect();
+        self.queries
+            .iter()
+            .filter(|q| !places.contains(q.location.as_str()))
+            .collect()
+    }
+
     /// Keeps every `n`-th query (n ≥ 1), for quicker runs.
     pub fn every_nth_query(&mut self, n: usize) {
         let n = n.max(1);
@@ -168,6 +217,17 @@ impl Split {
     pub fn gallery_centre(&self) -> GeoPoint {
         centre(&self.gallery)
     }
+}
+
+/// Whether the first row of a coordinates CSV is a header: its latitude and longitude
+/// columns are names (`lat`/`latitude`, `lon`/`lng`/`long`/`longitude`), not a typo
+/// in the first data row.
+fn is_header_row(cols: &[&str]) -> bool {
+    let named = |c: Option<&&str>, names: &[&str]| {
+        c.is_some_and(|c| names.iter().any(|n| c.eq_ignore_ascii_case(n)))
+    };
+    named(cols.get(1), &["lat", "latitude"])
+        && named(cols.get(2), &["lon", "lng", "long", "longitude"])
 }
 
 /// Centre of the bounding box of `items` (the default table reference).
