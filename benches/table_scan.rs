@@ -11,29 +11,25 @@ use ceusp_edge::geo::GeoPoint;
 use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{Gallery, TableBuilder, TableMeta, TableView};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+use rand_xoshiro::SplitMix64;
 
 /// Each table is about this large, well past the last-level cache.
 const TABLE_BYTES: usize = 48 << 20;
 
-struct Lcg(u64);
-impl Lcg {
-    fn next_f32(&mut self) -> f32 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) - 0.5
-    }
+/// Uniform in [-0.5, 0.5), 24 bits.
+fn next_f32(rng: &mut SplitMix64) -> f32 {
+    ((rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32) - 0.5
 }
 
-fn build(dim: usize, rng: &mut Lcg) -> Vec<u8> {
+fn build(dim: usize, rng: &mut SplitMix64) -> Vec<u8> {
     let stride = ceusp_edge::table::format::entry_stride(dim);
     let n = TABLE_BYTES / stride;
     let origin = GeoPoint::from_degrees(30.3, 120.3).unwrap();
     let mut b = TableBuilder::new(TableMeta::new(origin), dim);
     let mut v = vec![0f32; dim];
     for i in 0..n {
-        v.iter_mut().for_each(|x| *x = rng.next_f32());
+        v.iter_mut().for_each(|x| *x = next_f32(rng));
         let p = GeoPoint::from_degrees(
             30.3 + (i % 1000) as f64 * 1e-5,
             120.3 + (i / 1000) as f64 * 1e-5,
@@ -44,10 +40,10 @@ fn build(dim: usize, rng: &mut Lcg) -> Vec<u8> {
     b.build().unwrap()
 }
 
-fn scan<const D: usize>(c: &mut Criterion, rng: &mut Lcg) {
+fn scan<const D: usize>(c: &mut Criterion, rng: &mut SplitMix64) {
     let image = build(D, rng);
     let view = TableView::parse(&image).unwrap();
-    let q: Vec<f32> = (0..D).map(|_| rng.next_f32()).collect();
+    let q: Vec<f32> = (0..D).map(|_| next_f32(rng)).collect();
     let q = QueryCode::<D>::quantize(&q).unwrap();
     let mut g = c.benchmark_group("table_scan");
     g.throughput(Throughput::Bytes(image.len() as u64));
@@ -80,7 +76,7 @@ fn memory(c: &mut Criterion) {
 }
 
 fn scans(c: &mut Criterion) {
-    let mut rng = Lcg(0x5eed);
+    let mut rng = SplitMix64::seed_from_u64(0x5eed);
     memory(c);
     scan::<2560>(c, &mut rng);
     scan::<512>(c, &mut rng);

@@ -445,6 +445,8 @@ mod tests {
     use super::*;
     use crate::descriptor::QueryCode;
     use crate::table::{RamTable, TableMeta};
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
 
     fn gp(lat: f64, lon: f64) -> GeoPoint {
         GeoPoint::from_degrees(lat, lon).unwrap()
@@ -487,13 +489,8 @@ mod tests {
     fn every_scan_variant_agrees() {
         const D: usize = 300; // not a multiple of any vector width
         let mut t: RamTable<64, D> = RamTable::new(TableMeta::new(gp(30.0, 120.0)));
-        let mut s = 0x2545_f491_u32;
-        let mut next = || {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s % 2001) as f32 / 1000.0 - 1.0
-        };
+        let mut rng = SplitMix64::seed_from_u64(0x2545_f491);
+        let mut next = || (rng.next_u64() % 2001) as f32 / 1000.0 - 1.0;
         for i in 0..64 {
             let v: heapless::Vec<f32, D> = (0..D).map(|_| next()).collect();
             t.insert(i, gp(30.0 + i as f64 * 1e-4, 120.0), &v).unwrap();

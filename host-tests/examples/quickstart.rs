@@ -11,14 +11,14 @@ use ceusp_edge::localize::Localizer;
 use ceusp_edge::metrics::Evaluator;
 use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{Gallery, TableBuilder, TableMeta, TableView};
-use host_tests::synth::{DescriptorField, SplitMix};
+use host_tests::synth::{normal, DescriptorField, Rng};
 
 const DIM: usize = 256;
 const SPACING_M: f64 = 25.0;
 const AREA_M: f64 = 2000.0;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut rng = SplitMix(2026);
+    let mut rng = Rng::from_state(2026);
     let origin = GeoPoint::from_degrees(30.32, 120.36)?;
     let frame = LocalFrame::new(origin);
     let field = DescriptorField::new(&mut rng, DIM, 60.0);
@@ -56,14 +56,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut tile_err, mut fix_err) = (Vec::new(), Vec::new());
     for q in 0..500 {
         let truth = LocalPoint {
-            east_m: (rng.uniform() - 0.5) * (AREA_M - 50.0),
-            north_m: (rng.uniform() - 0.5) * (AREA_M - 50.0),
+            east_m: (rng.f64() - 0.5) * (AREA_M - 50.0),
+            north_m: (rng.f64() - 0.5) * (AREA_M - 50.0),
         };
         let truth_geo = frame.to_geo(truth);
         let d: Vec<f32> = field
             .at(truth)
             .iter()
-            .map(|&x| x + 0.6 * rng.normal())
+            .map(|&x| x + 0.6 * normal(&mut rng))
             .collect();
         let code = QueryCode::<DIM>::quantize(&d)?;
         let top: TopK<16> = top_k(&table, &code.as_query(), None)?;

@@ -14,7 +14,7 @@ use ceusp_edge::geo::{GeoPoint, LocalFrame, LocalPoint};
 use ceusp_edge::protocol;
 use ceusp_edge::search::GeoWindow;
 
-use crate::synth::SplitMix;
+use crate::synth::Rng;
 
 /// Seed of the session's windows and damaged frames.
 pub const SEED: u64 = 0xF1_8877;
@@ -90,7 +90,7 @@ pub enum SessionFrame {
 /// The recorded session, in sending order: the first [`QUERIES`] recorded queries
 /// (cycled if fewer), around `reference` (the table's).
 pub fn session(recorded: &[RecordedQuery], reference: GeoPoint) -> Vec<SessionFrame> {
-    let mut rng = SplitMix(SEED ^ 0xABCD);
+    let mut rng = Rng::from_state(SEED ^ 0xABCD);
     let frame = LocalFrame::new(reference);
     let mut out = Vec::new();
     let mut scratch = vec![0u8; protocol::max_query_packet_len(CEUSP_DIM)];
@@ -143,7 +143,7 @@ pub fn session(recorded: &[RecordedQuery], reference: GeoPoint) -> Vec<SessionFr
 }
 
 /// Damaged copies of a good frame, and raw garbage.
-fn malformed(good: &[u8], rng: &mut SplitMix) -> Vec<SessionFrame> {
+fn malformed(good: &[u8], rng: &mut Rng) -> Vec<SessionFrame> {
     let mut flipped = good.to_vec();
     let at = 10 + (rng.next_u64() as usize % (good.len() - 20));
     flipped[at] ^= 0x40;

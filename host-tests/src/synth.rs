@@ -3,35 +3,18 @@
 
 use ceusp_edge::geo::LocalPoint;
 
-/// SplitMix64: tiny, seedable, and the same on every platform.
-#[derive(Clone, Debug)]
-pub struct SplitMix(pub u64);
+/// The tests' generator: the sim's (`rand_xoshiro`'s SplitMix64, the same on every
+/// platform). `Rng::from_state(seed)` starts from `seed` as it is; `f64` is uniform in [0, 1).
+pub use ceusp_sim::rng::Rng;
 
-impl SplitMix {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        z ^ (z >> 31)
-    }
+/// A standard normal sample (the sim's Box–Muller), as `f32`.
+pub fn normal(rng: &mut Rng) -> f32 {
+    rng.normal() as f32
+}
 
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f32 {
-        let (u, v) = (self.uniform().max(1e-300), self.uniform());
-        ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
-    }
-
-    /// `d` standard normal components.
-    pub fn normal_vec(&mut self, d: usize) -> Vec<f32> {
-        (0..d).map(|_| self.normal()).collect()
-    }
+/// `d` standard normal components.
+pub fn normal_vec(rng: &mut Rng, d: usize) -> Vec<f32> {
+    (0..d).map(|_| normal(rng)).collect()
 }
 
 /// `v / ‖v‖`.
@@ -42,8 +25,8 @@ pub fn unit(mut v: Vec<f32>) -> Vec<f32> {
 }
 
 /// `a + sigma·n` for a random unit direction `n`, normalised: a noisy view of `a`.
-pub fn perturb(rng: &mut SplitMix, a: &[f32], sigma: f32) -> Vec<f32> {
-    let n = unit(rng.normal_vec(a.len()));
+pub fn perturb(rng: &mut Rng, a: &[f32], sigma: f32) -> Vec<f32> {
+    let n = unit(normal_vec(rng, a.len()));
     unit(a.iter().zip(&n).map(|(x, e)| x + sigma * e).collect())
 }
 
@@ -56,14 +39,11 @@ pub struct DescriptorField {
 
 impl DescriptorField {
     /// `dim` features with correlation length about `length_m` metres.
-    pub fn new(rng: &mut SplitMix, dim: usize, length_m: f64) -> Self {
+    pub fn new(rng: &mut Rng, dim: usize, length_m: f64) -> Self {
         let freq = (0..dim)
             .map(|_| {
-                let (fx, fy) = (
-                    rng.normal() as f64 / length_m,
-                    rng.normal() as f64 / length_m,
-                );
-                (fx, fy, rng.uniform() * std::f64::consts::TAU)
+                let (fx, fy) = (normal(rng) as f64 / length_m, normal(rng) as f64 / length_m);
+                (fx, fy, rng.f64() * std::f64::consts::TAU)
             })
             .collect();
         DescriptorField { freq }

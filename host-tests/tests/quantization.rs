@@ -17,7 +17,7 @@ use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::{Gallery, TableBuilder, TableMeta, TableView};
 use proptest::prelude::*;
 
-use host_tests::synth::{perturb, unit, SplitMix as Rng};
+use host_tests::synth::{normal_vec, perturb, unit, Rng};
 
 /// Share of queries whose int8 top-1 equals the f32-cosine top-1, and the median f32
 /// margin between the best and second-best item (how hard the set is).
@@ -54,8 +54,10 @@ fn agreement<const D: usize>(gallery: &[Vec<f32>], queries: &[Vec<f32>]) -> (f64
 
 #[test]
 fn top1_agreement_random_gallery_ceusp_dim() {
-    let mut rng = Rng(1);
-    let gallery: Vec<_> = (0..800).map(|_| unit(rng.normal_vec(CEUSP_DIM))).collect();
+    let mut rng = Rng::from_state(1);
+    let gallery: Vec<_> = (0..800)
+        .map(|_| unit(normal_vec(&mut rng, CEUSP_DIM)))
+        .collect();
     // σ = 8: a query's cosine to its source ≈ 0.12, to the others 0 ± 0.02, so the
     // runner-up (the max of 799 such) is within a few hundredths.
     let queries: Vec<_> = (0..400)
@@ -70,10 +72,10 @@ fn top1_agreement_random_gallery_ceusp_dim() {
 fn top1_agreement_clustered_gallery() {
     const INTRA: f32 = 0.1;
     const QN: f32 = 0.8;
-    let mut rng = Rng(2);
+    let mut rng = Rng::from_state(2);
     let mut gallery = Vec::new();
     for _ in 0..100 {
-        let centre = unit(rng.normal_vec(CEUSP_DIM));
+        let centre = unit(normal_vec(&mut rng, CEUSP_DIM));
         for _ in 0..8 {
             gallery.push(perturb(&mut rng, &centre, INTRA));
         }
@@ -94,14 +96,14 @@ proptest! {
     /// Random and clustered galleries at small dimensions, any seed: ≥ 99 % agreement.
     #[test]
     fn top1_agreement_any_seed(seed in any::<u64>(), clustered in any::<bool>()) {
-        let mut rng = Rng(seed);
+        let mut rng = Rng::from_state(seed);
         let gallery: Vec<_> = if clustered {
             (0..40).flat_map(|_| {
-                let c = unit(rng.normal_vec(256));
+                let c = unit(normal_vec(&mut rng, 256));
                 (0..5).map(|_| perturb(&mut rng, &c, 0.45)).collect::<Vec<_>>()
             }).collect()
         } else {
-            (0..200).map(|_| unit(rng.normal_vec(256))).collect()
+            (0..200).map(|_| unit(normal_vec(&mut rng, 256))).collect()
         };
         let queries: Vec<_> = (0..200).map(|i| perturb(&mut rng, &gallery[(i * 7) % 200], 0.4)).collect();
         let (a, _) = agreement::<256>(&gallery, &queries);
@@ -111,21 +113,21 @@ proptest! {
     /// The search equals a brute-force sort by (score desc, index asc), with and without a window.
     #[test]
     fn top_k_matches_brute_force(seed in any::<u64>(), n in 1usize..60, radius in 0.0f64..400.0) {
-        let mut rng = Rng(seed);
+        let mut rng = Rng::from_state(seed);
         let meta = TableMeta::new(GeoPoint::from_degrees(30.0, 120.0).unwrap());
         let mut b = TableBuilder::new(meta, 8);
         let mut pos = Vec::new();
         for i in 0..n {
             // Few distinct vectors, so exact ties are common.
-            let v: Vec<f32> = (0..8).map(|j| ((i * 3 + j) % 4) as f32 - 1.5 + (rng.uniform() < 0.3) as u8 as f32).collect();
+            let v: Vec<f32> = (0..8).map(|j| ((i * 3 + j) % 4) as f32 - 1.5 + (rng.f64() < 0.3) as u8 as f32).collect();
             let v = if v.iter().all(|&x| x == 0.0) { vec![1.0; 8] } else { v };
-            let p = GeoPoint::from_degrees(30.0 + rng.uniform() * 0.005, 120.0 + rng.uniform() * 0.005).unwrap();
+            let p = GeoPoint::from_degrees(30.0 + rng.f64() * 0.005, 120.0 + rng.f64() * 0.005).unwrap();
             pos.push(p);
             b.push(i as u32, p, &v).unwrap();
         }
         let image = b.build().unwrap();
         let view = TableView::parse(&image).unwrap();
-        let q = QueryCode::<8>::quantize(&rng.normal_vec(8)).unwrap();
+        let q = QueryCode::<8>::quantize(&normal_vec(&mut rng, 8)).unwrap();
         let centre = GeoPoint::from_degrees(30.0025, 120.0025).unwrap();
         for window in [None, Some(ceusp_edge::search::GeoWindow { centre, radius_m: radius })] {
             let got: TopK<7> = top_k(&view, &q.as_query(), window.as_ref()).unwrap();

@@ -9,6 +9,7 @@ use ceusp_edge::table::{
     format, Field, Gallery, RamTable, TableBuilder, TableError, TableMeta, TableView,
 };
 use ceusp_edge::{Error, ErrorKind};
+use host_tests::synth::Rng;
 use serde::Deserialize;
 
 const EXAMPLE: &[u8] = include_bytes!("../fixtures/table_v1_example.bin");
@@ -298,13 +299,10 @@ fn builder_ram_and_view_agree() {
     let meta = TableMeta::new(GeoPoint::from_degrees(30.32, 120.36).unwrap());
     let mut b = TableBuilder::new(meta, 16);
     let mut ram: RamTable<32, 16> = RamTable::new(meta);
-    let mut x = 1u32;
+    let mut rng = Rng::from_state(1);
     for i in 0..20u32 {
         let d: Vec<f32> = (0..16)
-            .map(|_| {
-                x = x.wrapping_mul(1664525).wrapping_add(1013904223);
-                (x >> 8) as f32 / (1 << 24) as f32 - 0.5
-            })
+            .map(|_| (rng.next_u64() >> 40) as f32 / (1 << 24) as f32 - 0.5)
             .collect();
         let p = GeoPoint::from_degrees(30.32 + i as f64 * 1e-4, 120.36).unwrap();
         b.push(i, p, &d).unwrap();

@@ -11,40 +11,26 @@ use ceusp_edge::table::{
     format, Codec, Field, Gallery, PcaParams, Projection, RamTable, TableBuilder, TableError,
     TableMeta, TableView,
 };
-
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
+use host_tests::synth::Rng;
 
 /// Samples (f32), basis, centre, coefficients.
 type Clustered = (Vec<Vec<f32>>, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>);
 
 /// `n` vectors of `d` components near a `rank`-dimensional affine subspace.
 fn clustered(n: usize, d: usize, rank: usize, noise: f64, seed: u64) -> Clustered {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::from_state(seed);
     let basis: Vec<Vec<f64>> = (0..rank)
-        .map(|_| (0..d).map(|_| rng.gauss()).collect())
+        .map(|_| (0..d).map(|_| rng.normal()).collect())
         .collect();
-    let centre: Vec<f64> = (0..d).map(|_| 1.0 + 0.5 * rng.gauss()).collect();
+    let centre: Vec<f64> = (0..d).map(|_| 1.0 + 0.5 * rng.normal()).collect();
     let mut zs = Vec::new();
     let data = (0..n)
         .map(|_| {
-            let z: Vec<f64> = (0..rank).map(|_| rng.gauss()).collect();
+            let z: Vec<f64> = (0..rank).map(|_| rng.normal()).collect();
             let v = (0..d)
                 .map(|i| {
                     let s: f64 = (0..rank).map(|r| z[r] * basis[r][i]).sum();
-                    (centre[i] + s + noise * rng.gauss()) as f32
+                    (centre[i] + s + noise * rng.normal()) as f32
                 })
                 .collect();
             zs.push(z);
@@ -144,14 +130,14 @@ fn round_trip_build_parse_search() {
 fn ceusp_sized_tile_is_80_bytes_with_64_byte_code() {
     // 2560 → 64: a 64-byte code, an 80-byte record, 8·64 + 64·2560 bytes of parameters.
     let (d, k) = (ceusp_edge::descriptor::CEUSP_DIM, 64);
-    let mut rng = Rng(3);
+    let mut rng = Rng::from_state(3);
     let weights: Vec<i8> = (0..k * d)
-        .map(|_| (rng.gauss() * 40.0).clamp(-127.0, 127.0) as i8)
+        .map(|_| (rng.normal() * 40.0).clamp(-127.0, 127.0) as i8)
         .collect();
     let pca = PcaParams::from_parts(d, &[0.01; 64], &[0.0; 64], &weights).unwrap();
     assert_eq!(pca.as_bytes().len(), 8 * 64 + 64 * 2560);
     let data: Vec<Vec<f32>> = (0..5)
-        .map(|_| (0..d).map(|_| rng.gauss() as f32).collect())
+        .map(|_| (0..d).map(|_| rng.normal() as f32).collect())
         .collect();
     let image = build(&data, pca);
     let view = TableView::parse_expecting(&image, 2560).unwrap();
@@ -173,7 +159,7 @@ fn clustered_gallery_keeps_top1_agreement() {
     let fit_s = t0.elapsed().as_secs_f64();
     let image = build(&data, pca);
     let view = TableView::parse(&image).unwrap();
-    let mut rng = Rng(99);
+    let mut rng = Rng::from_state(99);
     let queries = 400;
     let (mut agree, mut exact_is_source) = (0, 0);
     for qi in 0..queries {
@@ -182,9 +168,9 @@ fn clustered_gallery_keeps_top1_agreement() {
         let q: Vec<f32> = (0..d)
             .map(|i| {
                 let s: f64 = (0..rank)
-                    .map(|r| (zs[j][r] + 0.8 * rng.gauss()) * basis[r][i])
+                    .map(|r| (zs[j][r] + 0.8 * rng.normal()) * basis[r][i])
                     .sum();
-                (centre[i] + s + 1.5 * rng.gauss()) as f32
+                (centre[i] + s + 1.5 * rng.normal()) as f32
             })
             .collect();
         let exact = (0..n)
@@ -611,20 +597,20 @@ mod prop {
 #[ignore]
 fn fit_time_ceusp_8192x2560_to_64() {
     let (n, d) = (8192, ceusp_edge::descriptor::CEUSP_DIM);
-    let mut rng = Rng(2560);
+    let mut rng = Rng::from_state(2560);
     // Five normalised 512-d heads around a shared mean, with some low-rank structure.
     let basis: Vec<Vec<f32>> = (0..48)
-        .map(|_| (0..d).map(|_| rng.gauss() as f32).collect())
+        .map(|_| (0..d).map(|_| rng.normal() as f32).collect())
         .collect();
     let data: Vec<Vec<f32>> = (0..n)
         .map(|_| {
             let z: Vec<f32> = (0..48)
-                .map(|r| rng.gauss() as f32 / (1.0 + r as f32 * 0.2))
+                .map(|r| rng.normal() as f32 / (1.0 + r as f32 * 0.2))
                 .collect();
             let mut v: Vec<f32> = (0..d)
                 .map(|i| {
                     0.5 + (0..48).map(|r| z[r] * basis[r][i]).sum::<f32>() * 0.1
-                        + rng.gauss() as f32 * 0.05
+                        + rng.normal() as f32 * 0.05
                 })
                 .collect();
             for head in v.chunks_exact_mut(512) {

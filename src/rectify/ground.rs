@@ -307,6 +307,8 @@ mod tests {
     use super::super::test_support::{cam, cam_distorted, pose};
     use super::*;
     use crate::geo::haversine_m;
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
     #[test]
     fn nadir_axes_on_a_non_square_frame() {
         let c = cam();
@@ -343,12 +345,9 @@ mod tests {
         let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
         let agl = 80.0;
         let v = GroundView::new(&c, &GimbalPose::nadir(agl), 64.0 * agl / c.fx, 64).unwrap();
-        let mut seed = 0x1234_5678u32;
+        let mut rng = SplitMix64::seed_from_u64(0x1234_5678);
         let src: Vec<u8> = (0..64 * 64 * 3)
-            .map(|_| {
-                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                (seed >> 24) as u8
-            })
+            .map(|_| (rng.next_u64() >> 56) as u8)
             .collect();
         let mut dst = vec![0u8; 64 * 64 * 3];
         v.warp_rgb8(&src, 64, 64, &mut dst).unwrap();

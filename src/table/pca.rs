@@ -13,6 +13,9 @@
 
 use std::vec::Vec;
 
+use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+use rand_xoshiro::SplitMix64;
+
 use super::{format, Codec, Projection, TableError};
 use crate::descriptor::{l2_normalize, DescriptorError, MAX_DIM};
 
@@ -371,18 +374,17 @@ fn covariance(x: &[f32], m: usize, d: usize) -> Vec<f64> {
     cov
 }
 
-/// SplitMix64: the fixed-seed generator of the starting subspace.
-struct SplitMix(u64);
+/// The fixed-seed generator of the starting subspace: SplitMix64 from a raw state.
+struct StartRng(SplitMix64);
 
-impl SplitMix {
+impl StartRng {
+    fn new(state: u64) -> Self {
+        StartRng(SplitMix64::from_seed(state.to_le_bytes()))
+    }
+
+    /// Uniform in [-1, 1).
     fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        // Uniform in [-1, 1).
-        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        (self.0.next_u64() >> 11) as f64 / (1u64 << 52) as f64 - 1.0
     }
 }
 
@@ -401,7 +403,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// Orthonormalises the `l` rows (of `d`) of `q` by modified Gram–Schmidt, twice; a row
 /// that collapses (rank deficiency) is replaced by a fresh random direction.
-fn orthonormalize(q: &mut [f64], l: usize, d: usize, rng: &mut SplitMix) {
+fn orthonormalize(q: &mut [f64], l: usize, d: usize, rng: &mut StartRng) {
     for a in 0..l {
         let (done, rest) = q.split_at_mut(a * d);
         let row = &mut rest[..d];
@@ -501,7 +503,7 @@ fn jacobi(a: &mut [f64], n: usize) -> (Vec<f64>, Vec<f64>) {
 /// largest-magnitude component positive (a canonical sign).
 fn top_eigenvectors(cov: &[f64], d: usize, k: usize) -> Vec<f64> {
     let l = (k + OVERSAMPLE).min(d);
-    let mut rng = SplitMix(0xCE05_9ED6_E000_0002);
+    let mut rng = StartRng::new(0xCE05_9ED6_E000_0002);
     let mut q: Vec<f64> = (0..l * d).map(|_| rng.next_f64()).collect();
     orthonormalize(&mut q, l, d, &mut rng);
     let mut y = vec![0.0f64; l * d];
@@ -570,7 +572,7 @@ mod tests {
     #[cfg_attr(miri, ignore = "minutes under Miri; safe code, covered natively")]
     fn covariance_matches_naive() {
         let (m, d) = (37, 300); // not multiples of the blocks
-        let mut rng = SplitMix(5);
+        let mut rng = StartRng::new(5);
         let x: Vec<f32> = (0..m * d).map(|_| rng.next_f64() as f32).collect();
         let c = covariance(&x, m, d);
         for &(i, j) in &[(0, 0), (5, 299), (299, 5), (31, 32), (255, 256), (299, 299)] {

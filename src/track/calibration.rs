@@ -209,7 +209,7 @@ mod tests {
     #[test]
     fn calibration_is_monotone_and_picks_the_threshold() {
         // P(correct | c) = c / 0.2 for c uniform on [0, 0.2], plus one NaN.
-        let mut rng = Rng(99);
+        let mut rng = Rng::new(99);
         let mut samples: Vec<(f32, bool)> = (0..20_000)
             .map(|_| {
                 let c = 0.2 * rng.uniform();

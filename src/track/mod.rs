@@ -303,15 +303,19 @@ pub struct TrackOutput {
 }
 #[cfg(test)]
 mod test_rng {
-    /// xorshift64* with Box–Muller: deterministic noise without a dependency.
-    pub(crate) struct Rng(pub(crate) u64);
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
+
+    /// The workspace's PRNG (SplitMix64) with Box–Muller: deterministic test noise.
+    pub(crate) struct Rng(SplitMix64);
 
     impl Rng {
+        pub(crate) fn new(seed: u64) -> Self {
+            Rng(SplitMix64::seed_from_u64(seed))
+        }
+        /// Uniform in [0, 1).
         pub(crate) fn uniform(&mut self) -> f64 {
-            self.0 ^= self.0 >> 12;
-            self.0 ^= self.0 << 25;
-            self.0 ^= self.0 >> 27;
-            (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
+            (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
         }
         pub(crate) fn gauss(&mut self) -> f64 {
             let u = self.uniform().max(1e-300);

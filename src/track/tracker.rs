@@ -368,15 +368,22 @@ mod tests {
         window_misses: usize,
         /// Dead-reckoning error at the end of the gap, metres.
         gap_end_error: f64,
+        /// The frame by which the initialisation rule must be tracking: the third of three
+        /// inlier fixes eligible for the chain (confidence ≥ `init_min_confidence`), each at
+        /// most `init_max_gap_s` after the one before, with no eligible outlier between.
+        init_due: Option<usize>,
     }
 
     /// 10 m/s at 1 Hz: straight, a left turn of 3°/s, straight, a right turn of 4°/s
     /// (during the fix gap), straight. Fixes: 25 m Gaussian noise per axis, 10 % outliers
     /// 0.5–2 km away, 5 % below `min_confidence`, none in the gap.
     fn simulate(odometry_in_gap: bool, seed: u64) -> Run {
-        let (frame, mut rng) = (frame(), Rng(seed));
-        let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+        let (frame, mut rng) = (frame(), Rng::new(seed));
+        let config = TrackerConfig::default();
+        let mut tracker = Tracker::new(config).unwrap();
         let (mut run, mut n_raw, mut n_reported) = (Run::default(), 0, 0);
+        // The clean chain so far: its length and the frame of its last fix.
+        let mut chain: (usize, usize) = (0, 0);
         let (mut truth, mut heading) = (lp(0.0, 0.0), 0.0f64);
         for t in 0..FRAMES {
             let v = [10.0 * libm::cos(heading), 10.0 * libm::sin(heading)];
@@ -406,6 +413,18 @@ mod tests {
             };
             let noisy = frame.to_geo(lp(truth.east_m + de, truth.north_m + dn));
             let fix = (!GAP.contains(&t)).then(|| fix_at(noisy, confidence));
+            if fix.is_some() && confidence >= config.init_min_confidence {
+                chain = if outlier {
+                    (0, t)
+                } else if chain.0 > 0 && (t - chain.1) as f64 <= config.init_max_gap_s {
+                    (chain.0 + 1, t)
+                } else {
+                    (1, t)
+                };
+                if chain.0 == config.init_fixes as usize && run.init_due.is_none() {
+                    run.init_due = Some(t);
+                }
+            }
             let out = tracker.update(fix.as_ref()).unwrap();
             if let (true, Some(e)) = (fix.is_some() && !outlier, out.estimate) {
                 run.raw_rms += haversine_m(noisy, truth_geo).powi(2);
@@ -464,8 +483,11 @@ mod tests {
             let s = &run.states;
             let is_tracking = |x: &TrackState| *x == TrackState::Tracking;
             assert_eq!(s[0], TrackState::Initialising);
+            // Tracking starts exactly when the fixes first allow it. (A fixed bound, as the
+            // former `first <= 8`, bounds the draws, not the tracker: about 5 % of seeds
+            // need longer, under any generator.)
             let first = s.iter().position(is_tracking).unwrap();
-            assert!(first <= 8, "tracking from frame {first}");
+            assert_eq!(Some(first), run.init_due, "tracking from frame {first}");
             assert!(s[first..GAP.start].iter().all(is_tracking));
             assert_eq!(s[GAP.end - 1], TrackState::Lost);
             let back = GAP.end + s[GAP.end..].iter().position(is_tracking).unwrap();
@@ -486,12 +508,24 @@ mod tests {
 
     #[test]
     fn odometry_carries_the_dead_reckoning_through_a_gap() {
-        let (without, with) = (simulate(false, 4242), simulate(true, 4242));
-        let (e0, e1) = (without.gap_end_error, with.gap_end_error);
-        println!("gap-end error: {e0:.0} m without odometry, {e1:.1} m with");
-        assert!(e1 < 50.0 && e1 < e0 / 3.0, "{e1} vs {e0}");
-        // Misses still count: the track is reported Lost however good the odometry is.
-        assert_eq!(with.states[GAP.end - 1], TrackState::Lost);
+        // The seeds of the test above (one under Miri). The error with odometry is bounded
+        // per seed; the gain is asserted over the seeds, not per seed: on about 3 % of seeds
+        // constant-velocity dead reckoning through the turn happens to end near the truth.
+        let seeds = if cfg!(miri) { 1..=1 } else { 1..=16u64 };
+        let n = seeds.clone().count() as f64;
+        let (mut e0_2, mut e1_2) = (0.0, 0.0);
+        for seed in seeds {
+            let (without, with) = (simulate(false, seed), simulate(true, seed));
+            let (e0, e1) = (without.gap_end_error, with.gap_end_error);
+            println!("seed {seed:2}: gap-end error {e0:.0} m without odometry, {e1:.1} m with");
+            assert!(e1 < 50.0, "seed {seed}: {e1} vs {e0}");
+            (e0_2, e1_2) = (e0_2 + e0 * e0, e1_2 + e1 * e1);
+            // Misses still count: the track is reported Lost however good the odometry is.
+            assert_eq!(with.states[GAP.end - 1], TrackState::Lost);
+        }
+        let (e0, e1) = (libm::sqrt(e0_2 / n), libm::sqrt(e1_2 / n));
+        println!("all seeds: gap-end RMS error {e0:.0} m without odometry, {e1:.1} m with");
+        assert!(e1 < e0 / 3.0, "{e1} vs {e0}");
     }
 
     #[test]

@@ -33,6 +33,7 @@ use ceusp_edge::track::{
     Calibration, Decision, Estimate, Odometry, TrackState, Tracker, TrackerConfig,
 };
 use ceusp_encoder::Encoder;
+use ceusp_sim::rng::Rng;
 
 /// Matches the localizer sees per frame.
 pub const TOP_K: usize = 16;
@@ -42,6 +43,9 @@ pub const CALIBRATION_BINS: usize = 20;
 /// Upper end of the calibrated confidence range (cosine margin; larger values share
 /// the last bin).
 pub const CALIBRATION_MAX: f32 = 0.2;
+
+/// Seed of the simulated odometry noise ([`FlyOptions::odometry_sigma_mps`]).
+const ODOMETRY_NOISE_SEED: u64 = 0x0d0e_7e12;
 
 /// One frame of a flight log.
 #[derive(Clone, Debug, PartialEq)]
@@ -245,7 +249,8 @@ pub fn fly(
         return Ok(out);
     };
     let frame = ceusp_edge::geo::LocalFrame::new(first.truth);
-    let mut noise = Gauss(0x9e37_79b9_7f4a_7c15);
+    // The simulated odometry noise: standard normal samples, the same on every run.
+    let mut noise = Rng::new(ODOMETRY_NOISE_SEED);
     for (i, (f, d)) in frames.iter().zip(descriptors).enumerate() {
         let odometry = opts.odometry_sigma_mps.and_then(|sigma| {
             let (a, b) = (
@@ -255,8 +260,8 @@ pub fn fly(
             let dt = b.time_s - a.time_s;
             let (pa, pb) = (frame.to_local(a.truth), frame.to_local(b.truth));
             (dt > 0.0 && sigma > 0.0).then(|| Odometry {
-                east_mps: (pb.east_m - pa.east_m) / dt + sigma * noise.next(),
-                north_mps: (pb.north_m - pa.north_m) / dt + sigma * noise.next(),
+                east_mps: (pb.east_m - pa.east_m) / dt + sigma * noise.normal(),
+                north_mps: (pb.north_m - pa.north_m) / dt + sigma * noise.normal(),
                 sigma_mps: sigma,
             })
         });
@@ -289,24 +294,6 @@ pub fn fly(
         });
     }
     Ok(out)
-}
-
-/// Deterministic standard normal samples (xorshift64 + Box–Muller) for the simulated
-/// odometry noise.
-struct Gauss(u64);
-
-impl Gauss {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-
-    fn next(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
 }
 
 /// Fits the confidence → P(correct) calibration on a flight with ground truth: a fix is

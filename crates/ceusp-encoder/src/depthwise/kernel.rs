@@ -397,6 +397,13 @@ unsafe fn block<const FMA: bool, const L: usize, const P: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
+
+    /// 24 random bits as a float in [-1, 1).
+    fn unit(bits: u64) -> f32 {
+        (bits >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    }
 
     /// The definition, term by term, in f64.
     fn reference(g: &Geometry, x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
@@ -423,15 +430,8 @@ mod tests {
     }
 
     fn noise(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2_654_435_761).max(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s as f32 / u32::MAX as f32) * 2.0 - 1.0
-            })
-            .collect()
+        let mut rng = SplitMix64::seed_from_u64(seed.into());
+        (0..n).map(|_| unit(rng.next_u64())).collect()
     }
 
     /// (c, h, w, k, pads): ConvNeXt's 7×7 "same" on maps wider and narrower than the
@@ -621,13 +621,11 @@ mod tests {
     /// Values from a seed: mostly in [-1, 1); with `extremes`, also ±0, subnormals,
     /// values whose products overflow, ±∞ and NaN.
     fn values(n: usize, seed: u64, extremes: bool) -> Vec<f32> {
-        let mut s = seed | 1;
+        let mut rng = SplitMix64::seed_from_u64(seed);
         (0..n)
             .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                let unit = (s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0;
+                let s = rng.next_u64();
+                let unit = unit(s);
                 if !extremes {
                     return unit;
                 }

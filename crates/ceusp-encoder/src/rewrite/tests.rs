@@ -7,6 +7,8 @@
 use super::*;
 use crate::EncoderError;
 use ceusp_edge::Error as _;
+use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+use rand_xoshiro::SplitMix64;
 use tract_onnx::tract_core::ops::cnn::{PaddingSpec, PoolSpec};
 use tract_onnx::tract_core::ops::quant::{lookup_table, quantize_linear_i8};
 
@@ -40,15 +42,10 @@ fn run(model: &TypedModel, input: &Tensor) -> Tensor {
 
 /// A tensor of `shape` from a seed: `f32` in `[-range, range)`.
 fn random(shape: &[usize], seed: u64, range: f32) -> Tensor {
-    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut rng = SplitMix64::seed_from_u64(seed);
     let n = shape.iter().product();
     let v: Vec<f32> = (0..n)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * range
-        })
+        .map(|_| ((rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * range)
         .collect();
     Tensor::from_shape(shape, &v).unwrap()
 }
