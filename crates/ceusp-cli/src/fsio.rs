@@ -243,6 +243,8 @@ where
         Err(e) if e.kind() == io::ErrorKind::NotFound => false,
         Err(e) => return Err(io_err("reading", out)(e).into()),
     };
+    // The parent may not exist yet (`--out new/dir`): created, as the writers used to.
+    create_dir_all(parent_of(out))?;
     let staging = sibling(out, "staging")?;
     fs::create_dir(&staging).map_err(io_err("writing", &staging))?;
     let value = match fill(&staging) {
@@ -606,6 +608,11 @@ mod tests {
             replace_dir(&out, Some(false), fill(&["a/1", "b/2"])).unwrap(),
             2
         );
+        // Missing parents are created.
+        let deep = d.join("x/y/ds");
+        replace_dir(&deep, None, fill(&["a/1"])).unwrap();
+        assert!(deep.join("a/1").is_file());
+        fs::remove_dir_all(d.join("x")).unwrap();
         // Non-empty: refused without force, before the fill runs.
         let e =
             replace_dir(&out, Some(false), |_| -> io::Result<()> { panic!("ran") }).unwrap_err();
