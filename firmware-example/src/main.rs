@@ -69,6 +69,9 @@ fn answer(
             },
             Err(LocalizeError::NoMatches) => none(FixStatus::NoMatches),
             Err(LocalizeError::BadParameter) => none(FixStatus::BadQuery),
+            // Scores from a parsed table and a checked query are bounded (MAX_SCALE), so
+            // this cannot arise here; reported as a bad query if it ever did.
+            Err(LocalizeError::NonFiniteScore) => none(FixStatus::BadQuery),
         },
     }
 }
