@@ -170,18 +170,18 @@ fn copy_one(
         }
         Err(e) => return Err(e.into()),
     };
-    // Written beside the target, synced and renamed, so an interrupted run leaves no torn frame.
+    // Into `replace_dir`'s staging directory, which is synced and renamed in whole once
+    // complete: a temp file and an fsync per frame would repeat that work.
     let format = ImageFormat::from_path(&dst).unwrap_or(ImageFormat::Png);
-    ceusp_cli::fsio::write_atomic_with(&dst, |w| {
-        match format {
-            ImageFormat::Jpeg => {
-                view.write_with_encoder(JpegEncoder::new_with_quality(&mut *w, quality))
-            }
-            ImageFormat::Tiff | ImageFormat::Png => view.write_to(&mut *w, format),
-            _ => view.write_to(&mut *w, ImageFormat::Png),
+    let mut w = std::io::BufWriter::new(fs::File::create(&dst)?);
+    match format {
+        ImageFormat::Jpeg => {
+            view.write_with_encoder(JpegEncoder::new_with_quality(&mut w, quality))
         }
-        .map_err(std::io::Error::other)
-    })?;
+        ImageFormat::Tiff | ImageFormat::Png => view.write_to(&mut w, format),
+        _ => view.write_to(&mut w, ImageFormat::Png),
+    }?;
+    std::io::Write::flush(&mut w)?;
     Ok(Some(Outcome::Rectified))
 }
 
