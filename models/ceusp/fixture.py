@@ -4,8 +4,9 @@
 
 Writes into DIR:
 
-* ``encoder.onnx``: a CEUSP (convnext_atto, 64², seed 0, untrained) exported exactly as
-  the bundled models are (``ceusp.export``), so the Rust encoder meets the same graph;
+* ``encoder.onnx``: a CEUSP (convnext_atto, 64², seed 0, untrained, with the bundled
+  model's CACI variant) exported exactly as the bundled models are (``ceusp.export``),
+  so the Rust encoder meets the same graph;
 * ``images/*``: small test images in the formats the input contract covers — RGB JPEG,
   grayscale PNG, RGBA PNG, 16-bit grayscale PNG and TIFF, a non-square image;
 * ``expected.json``: per image, the uint8 pixels after this toolchain's preprocessing
@@ -27,7 +28,7 @@ from PIL import Image
 
 from .data import load_image
 from .export import INPUT_NAME, export_onnx
-from .model import CEUSP
+from .model import CEUSP, LEGACY_CACI
 
 SIZE = 64
 
@@ -69,7 +70,8 @@ def main(argv: list[str] | None = None) -> Path:
     torch.manual_seed(0)
     out = args.out
     (out / "images").mkdir(parents=True, exist_ok=True)
-    model = CEUSP(num_classes=4, backbone="convnext_atto", img_size=SIZE).eval()
+    # The bundled model's CACI variant, so the Rust encoder meets the graph it ships with.
+    model = CEUSP(num_classes=4, backbone="convnext_atto", img_size=SIZE, caci=LEGACY_CACI).eval()
     onnx_path = export_onnx(model, out / "encoder.onnx")
     session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
     cases = []

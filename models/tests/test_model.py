@@ -52,12 +52,16 @@ def test_permutations_are_the_papers_four() -> None:
     assert len(set(PERMUTATIONS.values())) == 4
 
 
-def test_rca_restores_layout_on_non_square_maps() -> None:
+@pytest.mark.parametrize("caci", ["paper", "spatial", "none"])
+def test_rca_restores_layout_on_non_square_maps(caci: str) -> None:
     """With every gate forced open (sigmoid -> 1), RCA must return exactly 4 f."""
-    rca = RubiksCubeAttention(channels=6, height=3, width=5).eval()
-    for caci in rca.branches:
-        caci.spatial_bn.weight.data.zero_()
-        caci.spatial_bn.bias.data.fill_(50.0)
+    rca = RubiksCubeAttention(channels=6, height=3, width=5, caci=caci).eval()
+    for branch in rca.branches:
+        branch.spatial_bn.weight.data.zero_()
+        branch.spatial_bn.bias.data.fill_(50.0)
+        if caci == "paper":  # the channel gate too
+            branch.channel_mlp[2].weight.data.zero_()
+            branch.channel_mlp[2].bias.data.fill_(50.0)
     f = torch.randn(2, 6, 3, 5)
     with torch.no_grad():
         fused, branches = rca(f)
@@ -65,8 +69,9 @@ def test_rca_restores_layout_on_non_square_maps() -> None:
     torch.testing.assert_close(fused, 4 * f)
 
 
-def test_rca_gates_are_not_trivial() -> None:
-    rca = RubiksCubeAttention(channels=6, height=3, width=5).eval()
+@pytest.mark.parametrize("caci", ["paper", "spatial", "none"])
+def test_rca_gates_are_not_trivial(caci: str) -> None:
+    rca = RubiksCubeAttention(channels=6, height=3, width=5, caci=caci).eval()
     f = torch.randn(2, 6, 3, 5)
     with torch.no_grad():
         _, branches = rca(f)
@@ -76,8 +81,8 @@ def test_rca_gates_are_not_trivial() -> None:
 
 
 def test_spatial_conv_shared_across_branches() -> None:
-    shared = RubiksCubeAttention(8, 4, 4, share_spatial=True)
-    separate = RubiksCubeAttention(8, 4, 4, share_spatial=False)
+    shared = RubiksCubeAttention(8, 4, 4, share="spatial")
+    separate = RubiksCubeAttention(8, 4, 4, share="none")
     assert len({id(c.spatial) for c in shared.branches}) == 1
     assert len({id(c.spatial) for c in separate.branches}) == 4
     n = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
