@@ -23,7 +23,7 @@ from . import IMAGENET_MEAN, IMAGENET_STD
 from .backbones import sha256_file as sha256
 from .data import RESIZE_FILTER_NAME
 from .export import INPUT_NAME, OUTPUT_NAME
-from .model import BOTTLENECK, NUM_HEADS, PERMUTATIONS
+from .model import BOTTLENECK, LEGACY_CACI, PERMUTATIONS
 
 
 def input_contract(size: int) -> dict:
@@ -46,6 +46,33 @@ def input_contract(size: int) -> dict:
     }
 
 
+def architecture(model: dict) -> dict:
+    """The card's architecture block from a model config (``CEUSP.config``).
+
+    A config from before the ablation switches has none of their keys: legacy CACI,
+    the four permutations, RCA on, head 0 on the fused map.
+    """
+    permutations = list(model.get("permutations", PERMUTATIONS))
+    heads = 1 + len(permutations)
+    return {
+        "method": "CEUSP (backbone + Rubik's Cube Attention with CACI, DSS, CE + hard triplet + symmetric KL)",
+        "backbone": model["backbone"],
+        "backbone_weights": model.get("backbone_weights", {"source": "random"}),
+        "backbone_frozen": model.get("freeze_backbone", False),
+        "img_size": model["img_size"],
+        "rca": model.get("rca", True),
+        "rca_permutations": permutations,
+        "caci": model.get("caci", LEGACY_CACI),
+        "caci_sharing": model.get("share", "spatial" if model.get("share_spatial", True) else "none"),
+        "caci_spatial_conv_shared": model.get("share_spatial", True),
+        "head0_input": model.get("head0", "fused"),
+        "heads": heads,
+        "bottleneck": BOTTLENECK,
+        "descriptor_dim": heads * BOTTLENECK,
+        "train_classes": model["num_classes"],
+    }
+
+
 def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | None, commands: list[str],
                selection: dict | None = None) -> dict:
     proto = onnx.load(str(model_path))
@@ -54,6 +81,8 @@ def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | 
     log_lines = (run / "metrics.jsonl").read_text().splitlines() if (run / "metrics.jsonl").is_file() else []
     last = json.loads(log_lines[-1]) if log_lines else {}
     precision = "int8" if quant else "float32"
+    arch = architecture(config["model"])
+    heads = arch["heads"]
     return {
         "name": model_path.stem,
         "file": model_path.name,
@@ -61,22 +90,10 @@ def build_card(model_path: Path, run: Path, metrics: dict | None, quant: dict | 
         "bytes": model_path.stat().st_size,
         "format": {"onnx_opset": max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")),
                    "precision": precision, "exporter": "torch.onnx legacy (TorchScript), dynamo=False"},
-        "architecture": {
-            "method": "CEUSP (backbone + Rubik's Cube Attention with CACI, DSS, CE + hard triplet + symmetric KL)",
-            "backbone": config["model"]["backbone"],
-            "backbone_weights": config["model"].get("backbone_weights", {"source": "random"}),
-            "backbone_frozen": config["model"].get("freeze_backbone", False),
-            "img_size": config["model"]["img_size"],
-            "rca_permutations": list(PERMUTATIONS),
-            "caci_spatial_conv_shared": config["model"]["share_spatial"],
-            "heads": NUM_HEADS,
-            "bottleneck": BOTTLENECK,
-            "descriptor_dim": NUM_HEADS * BOTTLENECK,
-            "train_classes": config["model"]["num_classes"],
-        },
+        "architecture": arch,
         "input": input_contract(size),
-        "output": {"name": OUTPUT_NAME, "dtype": "float32", "shape": ["N", NUM_HEADS * BOTTLENECK],
-                   "meaning": f"{NUM_HEADS} bottlenecks of {BOTTLENECK}, each L2-normalised, concatenated; "
+        "output": {"name": OUTPUT_NAME, "dtype": "float32", "shape": ["N", heads * BOTTLENECK],
+                   "meaning": f"{heads} bottlenecks of {BOTTLENECK}, each L2-normalised, concatenated; "
                    "compare by cosine (or Euclidean) distance"},
         "training": {
             "data": config["data"],
@@ -109,6 +126,8 @@ def markdown(card: dict) -> str:
         f"weights: {arch.get('backbone_weights', {}).get('source', 'random')}) at {arch['img_size']}x{arch['img_size']}, "
         f"{card['format']['precision']}, "
         f"ONNX opset {card['format']['onnx_opset']}, {card['bytes'] / 1e6:.1f} MB, sha256 `{card['sha256']}`.",
+        "",
+        f"CACI variant: `{arch.get('caci', LEGACY_CACI)}`.",
         "",
         "## Input contract",
         f"- `{inp['name']}`: float32 NCHW {inp['shape']}, RGB in [0, 1] (8-bit / 255).",

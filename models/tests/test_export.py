@@ -73,7 +73,9 @@ def test_evaluate_cli_and_card(tiny_dataset, run, f32, tmp_path) -> None:
     assert c["sha256"] == card.sha256(f32)
     assert c["input"]["shape"] == ["N", 3, 64, 64] and c["input"]["normalisation"]["in_graph"]
     assert c["training"]["seed"] == 0 and c["training"]["epochs_done"] == 1
-    assert "R@1" in (tmp_path / "f32.md").read_text()
+    assert c["architecture"]["caci"] == "paper" and c["architecture"]["caci_sharing"] == "spatial"
+    md = (tmp_path / "f32.md").read_text()
+    assert "R@1" in md and "CACI variant: `paper`." in md
 
 
 def test_card_takes_metrics_from_the_rust_eval() -> None:
