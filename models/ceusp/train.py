@@ -31,7 +31,7 @@ from tqdm import tqdm
 from .data import CrossViewDataset, ImageCache, ViewAugment, augment, load_dataset, to_float_nchw
 from .evaluate import encode_array, evaluate_dataset, save_head_checkpoint, torch_encoder
 from .losses import ceusp_loss
-from .model import CEUSP
+from .model import CACI_VARIANTS, CEUSP, HEAD0_INPUTS, PERMUTATIONS, SHARING, check_orders
 from .sampling import DSSConfig, DynamicSampler, quotas
 
 PAPER_EPOCHS = 120
@@ -102,6 +102,15 @@ def parse_ratios(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def parse_permutations(text: str) -> tuple[str, ...]:
+    orders = tuple(o.strip().upper() for o in text.split(",") if o.strip())
+    try:
+        check_orders(orders)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return orders
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, type=Path, help="dataset root (DenseUAV or University-1652 layout)")
@@ -115,6 +124,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--augment", choices=("basic", "strong"),
                    help="basic: pad-crop + flip; strong: rotation/scale/colour/haze/blur/noise/JPEG/erasing on drone views")
     p.add_argument("--rotate-deg", type=float, default=15.0, help="strong augment: drone rotation range (180: any heading)")
+    arch = p.add_argument_group("architecture: the paper's model by default, the rest are ablations (models/README.md)")
+    arch.add_argument("--caci", choices=CACI_VARIANTS, default="paper",
+                      help="paper: gate x*Mc*Ms; spatial: the pre-switch gate x*Ms; none: bare CBAM spatial gate")
+    arch.add_argument("--no-caci", dest="caci", action="store_const", const="none",
+                      help="= --caci none: RCA's rotations with the bare spatial gate, no channel attention or 1x1 path")
+    arch.add_argument("--no-rca", dest="rca", action="store_false",
+                      help="no rotations: one CACI on the map in its own CHW order (with --no-caci: no attention)")
+    arch.add_argument("--share", choices=SHARING, default="spatial",
+                      help="CACI layers shared across branches (1x1 and MLP only where d0 has the same size)")
+    arch.add_argument("--head0", choices=HEAD0_INPUTS, default="fused",
+                      help="head 0's input: GAP of the fused RCA output (paper) or of the backbone map")
+    arch.add_argument("--permutations", type=parse_permutations, default=tuple(PERMUTATIONS),
+                      help="RCA branches, a non-empty subset of CHW,HWC,WCH,CWH; heads = 1 + their number")
     p.add_argument("--img-size", type=int)
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int, default=32, help="locations per batch (2x images)")
@@ -163,6 +185,12 @@ def resolve(args: argparse.Namespace) -> argparse.Namespace:
         if getattr(args, key, None) is None:
             setattr(args, key, default)
     return args
+
+
+def model_from_args(args: argparse.Namespace, num_classes: int) -> CEUSP:
+    """The model the (resolved) options describe, ablation switches included."""
+    return CEUSP(num_classes, args.backbone, args.img_size, args.pretrained, freeze_backbone=args.freeze_backbone,
+                 caci=args.caci, share=args.share, permutations=args.permutations, rca=args.rca, head0=args.head0)
 
 
 def lr_factor(step: int, steps_per_epoch: int, warmup_epochs: float, milestones: tuple[int, ...], gamma: float) -> float:
@@ -223,8 +251,7 @@ def main(argv: list[str] | None = None) -> Path:
     dataset = load_dataset(args.data)
     paths = sorted({p for loc in dataset.train for p in loc.drone + loc.satellite})
     cache = ImageCache(paths, args.img_size, args.out / "cache" / f"train_{args.img_size}.npy", not args.no_progress)
-    model = CEUSP(len(dataset.train), args.backbone, args.img_size, args.pretrained,
-                  freeze_backbone=args.freeze_backbone)
+    model = model_from_args(args, len(dataset.train))
     if model.weights_origin.missing or model.weights_origin.unexpected:
         log(f"backbone weights {model.weights_origin.source}: missing {model.weights_origin.missing}, "
             f"unexpected {model.weights_origin.unexpected}")
