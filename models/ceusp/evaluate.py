@@ -31,10 +31,12 @@ Encoder = Callable[[np.ndarray], np.ndarray]  # float32 NCHW in [0,1] -> (N, D)
 def torch_encoder(model: CEUSP, bf16: bool = False) -> Encoder:
     """Eval-mode PyTorch encoder; bf16 autocast only where speed beats exactness (FSS)."""
 
+    device = next(model.parameters()).device
+
     def encode(batch: np.ndarray) -> np.ndarray:
         model.eval()
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return model(torch.from_numpy(batch)).float().numpy()
+        with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            return model(torch.from_numpy(batch).to(device)).float().cpu().numpy()
 
     return encode
 

@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 
@@ -44,15 +46,24 @@ def symmetric_kl(logits_a: torch.Tensor, logits_b: torch.Tensor) -> torch.Tensor
     return kl_ab + kl_ba
 
 
-def ceusp_loss(out: TrainOutput, labels: torch.Tensor, margin: float = 0.3) -> dict[str, torch.Tensor]:
+def ceusp_loss(
+    out: TrainOutput,
+    labels: torch.Tensor,
+    margin: float = 0.3,
+    gather: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> dict[str, torch.Tensor]:
     """Loss for a batch laid out as [drone_0..drone_{B-1}, sat_0..sat_{B-1}].
 
-    ``labels`` has length B (pair i is location ``labels[i]``).
+    ``labels`` has length B (pair i is location ``labels[i]``). ``gather`` (a data-parallel
+    run: ``ceusp.distributed.gather``) makes the triplet loss mine over every rank's batch.
     Returns the total and its three parts (for logging).
     """
     b = len(labels)
     both = torch.cat([labels, labels])
     ce = sum(F.cross_entropy(logits.float(), both) * 2 for logits in out.logits)
     kl = sum(symmetric_kl(logits[:b], logits[b:]) for logits in out.logits)
-    tri = hard_triplet_loss(out.metric_feature, both, margin)
+    features = out.metric_feature
+    if gather is not None:
+        features, both = gather(features), gather(both)
+    tri = hard_triplet_loss(features, both, margin)
     return {"loss": ce + tri + kl, "ce": ce, "triplet": tri, "kl": kl}

@@ -28,10 +28,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from . import distributed
 from .data import CrossViewDataset, ImageCache, ViewAugment, augment, load_dataset, to_float_nchw
 from .evaluate import encode_array, evaluate_dataset, save_head_checkpoint, torch_encoder
 from .losses import ceusp_loss
-from .model import CACI_VARIANTS, CEUSP, HEAD0_INPUTS, PERMUTATIONS, SHARING, check_orders
+from .model import CACI_VARIANTS, CEUSP, TrainOutput, HEAD0_INPUTS, PERMUTATIONS, SHARING, check_orders
 from .sampling import DSSConfig, DynamicSampler, quotas
 
 PAPER_EPOCHS = 120
@@ -137,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="head 0's input: GAP of the fused RCA output (paper) or of the backbone map")
     arch.add_argument("--permutations", type=parse_permutations, default=tuple(PERMUTATIONS),
                       help="RCA branches, a non-empty subset of CHW,HWC,WCH,CWH; heads = 1 + their number")
+    p.add_argument("--dropout", type=float, default=0.5, help="heads' dropout before the class layer")
     p.add_argument("--img-size", type=int)
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int, default=32, help="locations per batch (2x images)")
@@ -148,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gamma", type=float, default=0.1)
     p.add_argument("--warmup-epochs", type=float)
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, help="bf16 autocast for training")
+    p.add_argument("--amp", choices=("none", "bf16", "fp16"),
+                   help="autocast dtype (default: bf16 with --bf16, else none); fp16 uses a gradient scaler")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                   help="under torchrun: one process per device, gloo on cpu, nccl on cuda")
     p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, help="NHWC memory format for training")
     p.add_argument("--pad", type=int, help="pad-and-crop pixels (default 10 at 256 px, scaled)")
     p.add_argument("--margin", type=float, default=0.3, help="triplet margin")
@@ -181,6 +187,8 @@ def resolve(args: argparse.Namespace) -> argparse.Namespace:
         args.fss_every = scaled(PAPER_FSS_EVERY, args.epochs)
     if args.pad is None:
         args.pad = round(10 * args.img_size / 256)
+    if args.amp is None:
+        args.amp = "bf16" if args.bf16 else "none"
     for key, default in (("pretrained", None), ("freeze_backbone", False), ("augment", "basic")):
         if getattr(args, key, None) is None:
             setattr(args, key, default)
@@ -190,7 +198,7 @@ def resolve(args: argparse.Namespace) -> argparse.Namespace:
 def model_from_args(args: argparse.Namespace, num_classes: int) -> CEUSP:
     """The model the (resolved) options describe, ablation switches included."""
     return CEUSP(num_classes, args.backbone, args.img_size, args.pretrained, freeze_backbone=args.freeze_backbone,
-                 caci=args.caci, share=args.share, permutations=args.permutations, rca=args.rca, head0=args.head0)
+                 dropout=args.dropout, caci=args.caci, share=args.share, permutations=args.permutations, rca=args.rca, head0=args.head0)
 
 
 def lr_factor(step: int, steps_per_epoch: int, warmup_epochs: float, milestones: tuple[int, ...], gamma: float) -> float:
@@ -201,17 +209,37 @@ def lr_factor(step: int, steps_per_epoch: int, warmup_epochs: float, milestones:
     return warm * gamma ** sum(epoch >= m for m in milestones)
 
 
+AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
 def train_step(
-    model: CEUSP, optimizer: torch.optim.Optimizer, images: torch.Tensor, labels: torch.Tensor, bf16: bool, margin: float = 0.3
+    model: CEUSP, optimizer: torch.optim.Optimizer, images: torch.Tensor, labels: torch.Tensor, bf16: bool,
+    margin: float = 0.3, *, amp: str | None = None, scaler: torch.amp.GradScaler | None = None,
+    forward: torch.nn.Module | None = None, gather=None,
 ) -> dict[str, float]:
-    """One SGD step on [drone..., satellite...] images; returns the loss parts."""
+    """One SGD step on [drone..., satellite...] images; returns the loss parts.
+
+    ``amp`` overrides ``bf16`` ("none", "bf16", "fp16"; fp16 with ``scaler``). In a
+    data-parallel run ``forward`` is the DDP-wrapped :class:`distributed.TrainForward`
+    and ``gather`` collects the triplet features of every rank.
+    """
     model.train()
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        out = model.forward_train(images)
-    losses = ceusp_loss(out, labels, margin)
+    dtype = AMP_DTYPES.get(amp if amp is not None else ("bf16" if bf16 else "none"))
+    with torch.autocast(images.device.type, dtype=dtype or torch.bfloat16, enabled=dtype is not None):
+        if forward is None:
+            out = model.forward_train(images)
+        else:
+            logits, bottlenecks, metric = forward(images)
+            out = TrainOutput(list(logits), list(bottlenecks), metric)
+    losses = ceusp_loss(out, labels, margin, gather)
     optimizer.zero_grad(set_to_none=True)
-    losses["loss"].backward()
-    optimizer.step()
+    if scaler is not None:
+        scaler.scale(losses["loss"]).backward()
+        scaler.step(optimizer)
+        scaler.update()
+    else:
+        losses["loss"].backward()
+        optimizer.step()
     return {k: float(v.detach()) for k, v in losses.items()}
 
 
@@ -244,20 +272,40 @@ def batch_images(
 def main(argv: list[str] | None = None) -> Path:
     args = resolve(build_parser().parse_args(argv))
     torch.set_num_threads(args.threads)
+    ctx = distributed.init(args.device)
+    if args.batch_size % ctx.world:
+        raise SystemExit(f"--batch-size {args.batch_size} does not split over {ctx.world} processes")
     torch.manual_seed(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
-    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if ctx.main else (lambda msg: None)  # noqa: E731
+    progress = not args.no_progress and ctx.main
 
     dataset = load_dataset(args.data)
     paths = sorted({p for loc in dataset.train for p in loc.drone + loc.satellite})
-    cache = ImageCache(paths, args.img_size, args.out / "cache" / f"train_{args.img_size}.npy", not args.no_progress)
+    cache_file = args.out / "cache" / f"train_{args.img_size}.npy"
+    if not ctx.main:  # rank 0 writes the cache file, the others read it
+        distributed.broadcast(None, ctx)
+    cache = ImageCache(paths, args.img_size, cache_file, progress)
+    if ctx.main:
+        distributed.broadcast(None, ctx)
     model = model_from_args(args, len(dataset.train))
+    if ctx.rank:  # same initial weights everywhere, but each rank its own dropout masks
+        torch.manual_seed(args.seed + 1_000_003 * ctx.rank)
     if model.weights_origin.missing or model.weights_origin.unexpected:
         log(f"backbone weights {model.weights_origin.source}: missing {model.weights_origin.missing}, "
             f"unexpected {model.weights_origin.unexpected}")
     views = ViewAugment(rotate_deg=args.rotate_deg)
     memory_format = torch.channels_last if args.channels_last else torch.contiguous_format
-    model = model.to(memory_format=memory_format)
+    model = model.to(ctx.device, memory_format=memory_format)
+    forward = gather = None
+    if ctx.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        distributed.convert_batchnorm(model)
+        forward = DistributedDataParallel(distributed.TrainForward(model),
+                                          device_ids=[ctx.device] if ctx.device.type == "cuda" else None)
+        gather = lambda x: distributed.gather(x, ctx)  # noqa: E731
+    scaler = torch.amp.GradScaler(ctx.device.type) if args.amp == "fp16" else None
     optimizer = torch.optim.SGD(
         model.parameter_groups(args.lr_backbone, args.lr_rest), momentum=args.momentum, weight_decay=args.weight_decay
     )
@@ -272,11 +320,13 @@ def main(argv: list[str] | None = None) -> Path:
     start_epoch = 0
     last = args.out / "last.pt"
     if args.resume and last.is_file():
-        state = torch.load(last, map_location="cpu", weights_only=False)
+        state = torch.load(last, map_location=ctx.device, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         sampler.fss = state["fss"]
+        if scaler is not None and "scaler" in state:
+            scaler.load_state_dict(state["scaler"])
         start_epoch = state["epoch"]
         log(f"resumed from {last} at epoch {start_epoch}")
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
@@ -286,22 +336,26 @@ def main(argv: list[str] | None = None) -> Path:
         train_locations=len(dataset.train),
         train_images=len(paths),
         steps_per_epoch=steps_per_epoch,
+        world_size=ctx.world,
         command=" ".join([sys.executable, "-m", "ceusp.train", *(argv if argv is not None else sys.argv[1:])]),
     )
-    (args.out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    if ctx.main:
+        (args.out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     log(f"{len(dataset.train)} locations, {len(paths)} images, {steps_per_epoch} steps/epoch, milestones {args.milestones}, "
         f"DSS switch {args.dss_start}, FSS every {args.fss_every}")
 
     for epoch in range(start_epoch, args.epochs):
         epoch_start = time.perf_counter()
-        if sampler.needs_features(epoch):
-            sampler.set_features(*location_features(model, dataset, cache, args.bf16, not args.no_progress))
+        if sampler.needs_features(epoch):  # computed once, on rank 0, and broadcast
+            if ctx.main:
+                sampler.set_features(*location_features(model, dataset, cache, args.amp == "bf16", progress))
+            sampler.fss = distributed.broadcast(sampler.fss, ctx)
         batches = sampler.epoch_batches(epoch)[:steps_per_epoch]
         rng = np.random.default_rng((args.seed, epoch))
         generator = torch.Generator().manual_seed(args.seed * 100_003 + epoch)
         sums: dict[str, float] = {}
         train_time, images_seen = 0.0, 0
-        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", unit="step", disable=args.no_progress)
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", unit="step", disable=not progress)
         for batch in bar:
             images = batch_images(dataset, cache, batch.classes, rng)
             if args.augment == "strong":
@@ -309,12 +363,17 @@ def main(argv: list[str] | None = None) -> Path:
                 images = torch.cat([views.drone(images[:half], generator), views.satellite(images[half:], generator)])
             else:
                 images = augment(images, args.pad, generator)
-            images = images.contiguous(memory_format=memory_format)
             labels = torch.tensor(batch.classes)
+            if ctx.distributed:  # this rank's locations of the global batch, both views
+                mine = torch.tensor(distributed.shard(list(range(len(labels))), ctx))
+                images, labels = torch.cat([images[mine], images[len(labels) + mine]]), labels[mine]
+            images = images.to(ctx.device).contiguous(memory_format=memory_format)
             t = time.perf_counter()
-            parts = train_step(model, optimizer, images, labels, args.bf16, args.margin)
+            parts = train_step(model, optimizer, images, labels.to(ctx.device), args.bf16, args.margin,
+                               amp=args.amp, scaler=scaler, forward=forward, gather=gather)
+            parts = distributed.mean_over_ranks(parts, ctx)
             train_time += time.perf_counter() - t
-            images_seen += len(images)
+            images_seen += len(images) * ctx.world
             scheduler.step()
             for k, v in parts.items():
                 sums[k] = sums.get(k, 0.0) + v
@@ -326,17 +385,20 @@ def main(argv: list[str] | None = None) -> Path:
             "train_img_per_s": round(images_seen / train_time, 1),
             "dss_quotas": quotas(sampler.ratios(epoch), args.batch_size),
         }
+        if not ctx.main:  # rank 0 evaluates, logs and writes the checkpoints
+            continue
         final = epoch + 1 == args.epochs and args.final_eval
         if final or (args.eval_every and (epoch + 1) % args.eval_every == 0):
             record["eval"] = evaluate_dataset(
-                torch_encoder(model), dataset, args.img_size, args.out / "cache", progress=not args.no_progress
+                torch_encoder(model), dataset, args.img_size, args.out / "cache", progress=progress
             )
         record["seconds"] = round(time.perf_counter() - epoch_start, 1)
-        torch.save(
-            {"model": model.state_dict(), "model_config": model.config(), "optimizer": optimizer.state_dict(),
-             "scheduler": scheduler.state_dict(), "fss": sampler.fss, "epoch": epoch + 1},
-            last.with_suffix(".tmp"),
-        )
+        # The bare model's state: no DDP prefix, no world size, so any world size resumes it.
+        state = {"model": model.state_dict(), "model_config": model.config(), "optimizer": optimizer.state_dict(),
+                 "scheduler": scheduler.state_dict(), "fss": sampler.fss, "epoch": epoch + 1}
+        if scaler is not None:
+            state["scaler"] = scaler.state_dict()
+        torch.save(state, last.with_suffix(".tmp"))
         os.replace(last.with_suffix(".tmp"), last)
         if args.keep_epochs and model.freeze_backbone and model.weights_origin.source != "random":
             # Small per-epoch snapshots, so the stopping epoch can be picked on a proxy split.
@@ -345,10 +407,14 @@ def main(argv: list[str] | None = None) -> Path:
         with open(args.out / "metrics.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
         log(json.dumps(record))
-    torch.save({"model": model.state_dict(), "model_config": model.config(), "train_config": config},
-               args.out / "model.pt")
-    if model.freeze_backbone and model.weights_origin.source != "random":
-        save_head_checkpoint(model, args.out / "model.head.pt")
+    if ctx.main:
+        torch.save({"model": model.state_dict(), "model_config": model.config(), "train_config": config},
+                   args.out / "model.pt")
+        if model.freeze_backbone and model.weights_origin.source != "random":
+            save_head_checkpoint(model, args.out / "model.head.pt")
+    if ctx.distributed:
+        distributed.broadcast(None, ctx)  # the others wait for rank 0's files
+        torch.distributed.destroy_process_group()
     return args.out / "model.pt"
 
 
