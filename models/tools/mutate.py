@@ -100,6 +100,12 @@ MUTATIONS = (
     Mutation("no-rca-keeps-rotations", "--no-rca still rotates",
              "ceusp/model.py", 'orders = self.permutations if rca else ("CHW",)', "orders = self.permutations",
              ABLATION),
+    # Data-parallel training must equal single-process training.
+    Mutation("dist-triplet-per-rank", "the triplet loss mines each rank's slice only",
+             "ceusp/losses.py", "features, both = gather(features), gather(both)", "pass",
+             ("tests/test_distributed.py",)),
+    Mutation("dist-batchnorm-per-rank", "BatchNorm statistics of each rank's slice, not of the global batch",
+             "ceusp/train.py", "        distributed.convert_batchnorm(model)\n", "", ("tests/test_distributed.py",)),
 )
 
 
