@@ -8,8 +8,9 @@
 //! numbers.
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
-use ceusp_cli::eval::flight::{self, FlyOptions};
+use ceusp_cli::eval::flight::{self, Attitude, FlyOptions};
 use ceusp_cli::eval::{self, Split, TableCodec};
 use ceusp_edge::track::TrackState;
 use ceusp_encoder::{Encoder, InputContract};
@@ -25,39 +26,69 @@ fn repo() -> PathBuf {
 /// defaults were tuned on.
 const WAYPOINTS: &str = "1450,250,85; 1450,850,90; 1250,850,95";
 
+fn encoder() -> Encoder {
+    let model = repo().join("models/bundled/ceusp_edge_int8.onnx");
+    Encoder::load(&model, InputContract::from_onnx(&model).unwrap()).unwrap()
+}
+
+/// The route over `spec`'s world.
+fn plan(spec: &DatasetSpec) -> FlightSpec {
+    let mut plan = FlightSpec::default_for(spec);
+    plan.waypoints = FlightSpec::parse_waypoints(WAYPOINTS).unwrap();
+    plan
+}
+
+/// Renders the flight into the test's scratch folder once (frames and trajectory).
+fn render(name: &str, spec: &DatasetSpec, plan: &FlightSpec) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    if !dir.join("trajectory.csv").is_file() {
+        let _ = std::fs::remove_dir_all(&dir);
+        render_flight(spec, plan, &dir, &|_, _| {}).expect("flight renders");
+    }
+    dir
+}
+
+/// The int8 table of the route's corridor (satellite tiles do not depend on the drone's
+/// camera, so both flights share it) and its tile count; built once per test run.
+fn table() -> &'static (Vec<u8>, usize) {
+    static TABLE: OnceLock<(Vec<u8>, usize)> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("flight-tracking-tiles");
+        let spec = DatasetSpec::preset(Preset::Default, 1);
+        let grid = TileGrid {
+            spacing_m: 25.0,
+            corridor_m: 100.0,
+            gap_frames: None,
+        };
+        if !dir.join("tiles.csv").is_file() {
+            let _ = std::fs::remove_dir_all(&dir);
+            render_tile_grid(&spec, &plan(&spec), grid, &dir, &|_, _| {}).expect("tiles render");
+        }
+        let tiles = Split::tiles(&dir, &dir.join("tiles.csv")).unwrap();
+        let g = eval::encode_items(&encoder(), &tiles, None, &|_| {}).unwrap();
+        let table = eval::build_table(&tiles, &g, TableCodec::Int8, [0; 32]).unwrap();
+        (table, tiles.len())
+    })
+}
+
 #[test]
 fn tracked_error_beats_per_frame_error_and_stays_inside_the_gate() {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("flight-tracking");
     let mut spec = DatasetSpec::preset(Preset::Default, 1);
     spec.track_heading = false; // a heading-locked gimbal: frames north-up
-    let mut plan = FlightSpec::default_for(&spec);
-    plan.waypoints = FlightSpec::parse_waypoints(WAYPOINTS).unwrap();
-    let grid = TileGrid {
-        spacing_m: 25.0,
-        corridor_m: 100.0,
-        gap_frames: None,
-    };
-    if !dir.join("tiles.csv").is_file() {
-        let _ = std::fs::remove_dir_all(&dir);
-        render_flight(&spec, &plan, &dir, &|_, _| {}).expect("flight renders");
-        render_tile_grid(&spec, &plan, grid, &dir, &|_, _| {}).expect("tiles render");
-    }
-    let model = repo().join("models/bundled/ceusp_edge_int8.onnx");
-    let enc = Encoder::load(&model, InputContract::from_onnx(&model).unwrap()).unwrap();
-    let tiles = Split::tiles(&dir, &dir.join("tiles.csv")).unwrap();
-    let g = eval::encode_items(&enc, &tiles, None, &|_| {}).unwrap();
-    let table = eval::build_table(&tiles, &g, TableCodec::Int8, [0; 32]).unwrap();
+    let dir = render("flight-tracking", &spec, &plan(&spec));
+    let enc = encoder();
+    let (table, tiles) = table();
     let frames = flight::read_trajectory(&dir).unwrap();
-    let d = flight::encode_frames(&enc, &frames, None, &|_| {}).unwrap();
+    let d = flight::encode_frames(&enc, &frames, Attitude::Ignore, None, &|_| {}).unwrap();
     let opts = FlyOptions::default();
-    let run = flight::fly(&table, &frames, &d, &opts).unwrap();
+    let run = flight::fly(table, &frames, &d, &opts).unwrap();
     let s = flight::summarize(&run, &opts);
     println!(
         "{} frames, {} tiles: per frame CEP50 {:.1} m CEP95 {:.1} m ({:.1} % false); \
          tracked CEP50 {:.1} m CEP95 {:.1} m max {:.1} m ({:.1} % false, coverage {:.1} %); \
          first fix after {:?} s",
         s.frames,
-        tiles.len(),
+        tiles,
         s.raw.median_m,
         s.raw.p95_m,
         100.0 * s.raw_false_fix_rate,
@@ -96,7 +127,7 @@ fn tracked_error_beats_per_frame_error_and_stays_inside_the_gate() {
         ..opts
     };
     let o = flight::summarize(
-        &flight::fly(&table, &frames, &d, &with_odometry).unwrap(),
+        &flight::fly(table, &frames, &d, &with_odometry).unwrap(),
         &with_odometry,
     );
     println!(
@@ -112,4 +143,72 @@ fn tracked_error_beats_per_frame_error_and_stays_inside_the_gate() {
         .abstention
         .windows(2)
         .all(|w| w[1].coverage <= w[0].coverage));
+}
+
+/// The same route flown with a forward-looking gimbal at 45° off nadir, the attitude in
+/// the log: every frame is rectified from it, the match is the ground ahead, and the fix
+/// is mapped back to the drone. Rectified, the per-frame and tracked fixes must beat the
+/// same frames matched as shot, and the track must stay inside its gate.
+#[test]
+fn oblique_flight_is_rectified_from_the_logged_attitude() {
+    let spec = DatasetSpec::preset(Preset::Default, 1); // image-up along the track
+    let mut oblique = plan(&spec);
+    oblique.gimbal_pitch_deg = Some(-45.0);
+    let dir = render("flight-tracking-oblique", &spec, &oblique);
+    let enc = encoder();
+    let (table, tiles) = table();
+    let frames = flight::read_trajectory(&dir).unwrap();
+    assert!(
+        frames.iter().all(|f| f.pose.is_some()),
+        "the log has the attitude"
+    );
+    let opts = FlyOptions::default();
+    let mut runs = Vec::new();
+    for attitude in [Attitude::Rectify(Default::default()), Attitude::Ignore] {
+        let d = flight::encode_frames(&enc, &frames, attitude, None, &|_| {}).unwrap();
+        let run = flight::fly(table, &frames, &d, &opts).unwrap();
+        let s = flight::summarize(&run, &opts);
+        println!(
+            "{attitude:?}: {} frames, {} tiles: per frame CEP50 {:.1} m ({:.1} % false); \
+             tracked CEP50 {:.1} m CEP95 {:.1} m max {:.1} m, coverage {:.1} %",
+            s.frames,
+            tiles,
+            s.raw.median_m,
+            100.0 * s.raw_false_fix_rate,
+            s.tracked.median_m,
+            s.tracked.p95_m,
+            s.tracked_max_m,
+            100.0 * s.tracked_coverage,
+        );
+        runs.push((run, s));
+    }
+    let (rectified, as_shot) = (&runs[0], &runs[1]);
+    // The matched ground lies ahead of the drone by about agl·tan 45°.
+    let ahead: Vec<f64> = rectified
+        .0
+        .iter()
+        .filter_map(|r| r.ground_offset_m.map(|(e, n)| e.hypot(n)))
+        .collect();
+    assert!(
+        ahead.iter().all(|&d| (50.0..130.0).contains(&d)),
+        "{ahead:?}"
+    );
+    let (r, a) = (&rectified.1, &as_shot.1);
+    assert!(
+        r.raw_false_fix_rate + 0.2 <= a.raw_false_fix_rate,
+        "rectification must cut the false per-frame fixes: {:.3} vs {:.3}",
+        r.raw_false_fix_rate,
+        a.raw_false_fix_rate
+    );
+    assert!(r.raw.median_m < a.raw.median_m);
+    assert!(
+        r.tracked_coverage >= 0.5,
+        "the tracker abstained on most frames"
+    );
+    assert!(
+        r.tracked_max_m <= opts.tracker.gate_abs_m,
+        "an estimate {:.0} m from the truth was emitted (gate {:.0} m)",
+        r.tracked_max_m,
+        opts.tracker.gate_abs_m
+    );
 }

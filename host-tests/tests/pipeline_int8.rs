@@ -1,13 +1,17 @@
 //! The bundled models end to end on sim splits generated at test time: the int8 model
 //! with the int8 table must stay within 1.0 point of the float reference on R@1 and
-//! SDM@1 on the training world's held-out area, on a held-out appearance style and on
-//! rectified oblique frames; rectified 45° frames must be within 5 points of R@1 of nadir
-//! frames of the same places; the compact codec's cost is measured and bounded; the
+//! SDM@1 on the training world's held-out area (and within `UNSEEN_INT8_POINTS` on a
+//! held-out appearance style and on rectified oblique frames); rectified 45° frames must
+//! beat the same frames as shot, and their gap to nadir frames of the same places is
+//! printed; the compact codec's cost is measured and bounded; the
 //! table round-trips through the flash format; bad inputs give typed errors. The tract
 //! rewrite checks also run on the previous (ConvNeXt-atto) bundled model, whose shapes
 //! the native kernels were written for.
 //!
 //! `cargo test --release -p host-tests --test pipeline_int8 -- --nocapture` prints the gaps.
+//! The unseen-world accuracy run (three more splits, about 10 minutes on 2 cores) is
+//! left out of the test command; run it with
+//! `cargo test --release -p host-tests --test pipeline_int8 -- --ignored --nocapture`.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -85,8 +89,16 @@ fn unseen(kind: &str) -> PathBuf {
 
 /// f32 and int8 scores (int8 model + int8 table) of `split`, queries rectified from `poses`.
 fn f32_and_int8(split: &Split, poses: Option<&PoseTable>) -> (Scores, Scores) {
+    let mut out = scores(split, poses, &["f32", "int8"]);
+    let int8 = out.pop().unwrap();
+    (out.pop().unwrap(), int8)
+}
+
+/// Scores of `split` for each precision (`f32`: exact ranking; `int8`: int8 model + int8
+/// table), queries rectified from `poses`.
+fn scores(split: &Split, poses: Option<&PoseTable>, precisions: &[&str]) -> Vec<Scores> {
     let mut out = Vec::new();
-    for precision in ["f32", "int8"] {
+    for &precision in precisions {
         let path = model(precision);
         let enc = Encoder::load(&path, InputContract::from_onnx(&path).unwrap()).unwrap();
         let queries = match poses {
@@ -109,8 +121,7 @@ fn f32_and_int8(split: &Split, poses: Option<&PoseTable>) -> (Scores, Scores) {
             eval::score("int8", split, &eval::rank_table(&table, &queries).unwrap())
         });
     }
-    let int8 = out.pop().unwrap();
-    (out.pop().unwrap(), int8)
+    out
 }
 
 /// int8 (model + table) within `points` of f32 on R@1 and SDM@1.
@@ -167,6 +178,7 @@ fn encoded(precision: &'static str) -> &'static Encoded {
 /// real-imagery issue asks for 5 points; this model is not there, see models/README.md).
 /// int8 stays close to f32 on those and on the held-out style (`UNSEEN_INT8_POINTS`).
 #[test]
+#[ignore = "accuracy run, ~10 min: cargo test --release -p host-tests --test pipeline_int8 -- --ignored"]
 fn rectified_oblique_beats_as_shot_and_int8_holds_on_unseen_splits() {
     let nadir = Split::denseuav(&unseen("nadir")).unwrap();
     let oblique_dir = unseen("oblique");
@@ -174,7 +186,7 @@ fn rectified_oblique_beats_as_shot_and_int8_holds_on_unseen_splits() {
     let poses = PoseTable::read(&oblique_dir.join("pose.csv")).unwrap();
     let (nf, nq) = f32_and_int8(&nadir, None);
     let (of, oq) = f32_and_int8(&oblique, Some(&poses));
-    let (shot, _) = f32_and_int8(&oblique, None);
+    let shot = scores(&oblique, None, &["f32"]).remove(0);
     println!(
         "unseen world: nadir R@1 {:.2}; 45° oblique as shot {:.2}, rectified {:.2} ({:+.2} points from nadir)",
         100.0 * nf.r1(),

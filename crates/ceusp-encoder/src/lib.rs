@@ -216,7 +216,9 @@ impl EncoderError {
         }
     }
 
-    pub(crate) fn with_path(self, p: &Path) -> Self {
+    /// The same error naming the file it came from (for errors of in-memory steps, such
+    /// as [`preprocess::rectified`], raised while working through files).
+    pub fn with_path(self, p: &Path) -> Self {
         match self {
             EncoderError::BadImage { message, .. } => EncoderError::BadImage {
                 path: Some(p.to_path_buf()),

@@ -9,9 +9,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use super::appearance::Vintage;
-use super::camera::{Camera, Pose};
-use super::layout::{render_drone, write_jpeg, write_tiff, DatasetSpec};
-use super::render::{drone_rect, satellite_rect, satellite_view, TileCache};
+use super::camera::{Camera, Gimbal, Pose};
+use super::layout::{render_camera, write_jpeg, write_tiff, DatasetSpec};
+use super::render::{drone_rect, satellite_rect, satellite_view, view_rect, FarField, TileCache};
 use super::rng::Rng;
 use super::sensor::SensorParams;
 use super::world::World;
@@ -40,6 +40,11 @@ pub struct FlightSpec {
     pub fps: f64,
     /// Standard deviation of the heading jitter around the track direction, degrees.
     pub yaw_jitter_deg: f64,
+    /// A gimbal camera at this pitch (−90 nadir, −45 half way to the horizon; DJI's
+    /// convention, as in `pose.csv`), looking along the heading, with pitch and roll
+    /// jitter (σ 1°, within ±3°); the log then carries each frame's attitude. `None`: the nadir camera
+    /// with the dataset's small random tilt.
+    pub gimbal_pitch_deg: Option<f64>,
 }
 
 impl FlightSpec {
@@ -79,6 +84,7 @@ impl FlightSpec {
             speed_mps: 10.0,
             fps: 1.0,
             yaw_jitter_deg: 3.0,
+            gimbal_pitch_deg: None,
         }
     }
 
@@ -119,6 +125,15 @@ impl FlightSpec {
                 "speed must be 0.1–100 m/s and fps 0.01–60".into(),
             ));
         }
+        if let Some(p) = self.gimbal_pitch_deg {
+            // From about −31° up the top of the default 77°, 4:3 frame reaches the
+            // horizon, which rectification refuses.
+            if !(-90.0..=-30.0).contains(&p) {
+                return Err(SimError::InvalidSpec(format!(
+                    "gimbal pitch must be between -90 (nadir) and -30 degrees, got {p}"
+                )));
+            }
+        }
         Ok(())
     }
 }
@@ -130,10 +145,40 @@ pub struct FlightFrame {
     pub index: usize,
     /// Seconds since take-off.
     pub time_s: f64,
-    /// Camera pose.
+    /// Camera pose (for a gimbal camera, as [`Camera::from_gimbal`] sets it).
     pub pose: Pose,
+    /// The gimbal attitude, for flights with [`FlightSpec::gimbal_pitch_deg`].
+    pub gimbal: Option<Gimbal>,
     /// Geographic position of the camera.
     pub position: GeoPoint,
+}
+
+impl FlightFrame {
+    /// The frame's camera.
+    pub fn camera(&self, dataset: &DatasetSpec) -> Camera {
+        let pinhole = dataset.pinhole();
+        match self.gimbal {
+            None => Camera::new(pinhole, self.pose),
+            Some(g) => Camera::from_gimbal(
+                pinhole,
+                self.pose.x,
+                self.pose.y,
+                self.pose.alt,
+                g.yaw_deg,
+                g.pitch_deg,
+                g.roll_deg,
+            ),
+        }
+    }
+
+    /// The ground the frame sees, for the tile cache.
+    fn view_rect(&self, dataset: &DatasetSpec) -> crate::render::Rect {
+        let cam = self.camera(dataset);
+        match self.gimbal {
+            None => drone_rect(&cam),
+            Some(_) => view_rect(&cam, &FarField::for_altitude(cam.pose.alt), dataset.area_m),
+        }
+    }
 }
 
 /// Samples the trajectory: constant ground speed along the legs, linear altitude per leg,
@@ -180,7 +225,7 @@ pub fn plan_flight(
         };
         let heading = (b.x - a.x).atan2(b.y - a.y).to_degrees();
         let mut r = Rng::keyed(dataset.seed, &[0xf1, i as u64]);
-        let pose = Pose {
+        let mut pose = Pose {
             x: a.x + (b.x - a.x) * t,
             y: a.y + (b.y - a.y) * t,
             alt: a.alt + (b.alt - a.alt) * t,
@@ -193,15 +238,48 @@ pub fn plan_flight(
             roll_deg: (r.normal() * dataset.max_tilt_deg / 2.0)
                 .clamp(-dataset.max_tilt_deg, dataset.max_tilt_deg),
         };
+        // A gimbal keeps its own (small) pitch and roll errors; its own stream, so the
+        // nadir flights' poses are unchanged.
+        let gimbal = flight.gimbal_pitch_deg.map(|p| {
+            let mut g = Rng::keyed(dataset.seed, &[0xf7, i as u64]);
+            Gimbal {
+                yaw_deg: pose.yaw_deg.rem_euclid(360.0),
+                pitch_deg: (p + g.normal().clamp(-3.0, 3.0)).clamp(-90.0, -30.0),
+                roll_deg: g.normal().clamp(-3.0, 3.0),
+            }
+        });
+        if let Some(g) = gimbal {
+            pose = Camera::from_gimbal(
+                dataset.pinhole(),
+                pose.x,
+                pose.y,
+                pose.alt,
+                g.yaw_deg,
+                g.pitch_deg,
+                g.roll_deg,
+            )
+            .pose;
+        }
         frames.push(FlightFrame {
             index: i,
             time_s: i as f64 / flight.fps,
             pose,
+            gimbal,
             position: geo.to_geo(pose.x, pose.y),
         });
     }
     Ok(frames)
 }
+
+/// The attitude columns of a gimbal flight's `trajectory.csv`, named and meant as in
+/// `pose.csv` (`ceusp_sim::dataset::pose`).
+pub const GIMBAL_COLUMNS: [&str; 5] = [
+    "gimbal_pitch",
+    "gimbal_roll",
+    "gimbal_yaw",
+    "agl_m",
+    "camera",
+];
 
 /// What a flight run wrote.
 #[derive(Clone, Debug, PartialEq)]
@@ -213,7 +291,9 @@ pub struct FlightReport {
 }
 
 /// Renders a flight into `out/frames/NNNNNN.JPG` and `out/trajectory.csv`
-/// (`frame,time_s,lat,lon,alt_m,yaw_deg,pitch_deg,roll_deg,east_m,north_m,file`).
+/// (`frame,time_s,lat,lon,alt_m,yaw_deg,pitch_deg,roll_deg,east_m,north_m,file`; a gimbal
+/// flight adds the attitude as [`GIMBAL_COLUMNS`], the `pose.csv` convention, with
+/// `agl_m` the height above the flat ground).
 pub fn render_flight(
     dataset: &DatasetSpec,
     flight: &FlightSpec,
@@ -227,23 +307,23 @@ pub fn render_flight(
     let world = World::generate(dataset.world_config());
     let mut cache = TileCache::with_style(&world, dataset.ortho, &dataset.appearance());
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let pinhole = dataset.pinhole();
     for chunk in frames.chunks(24) {
         let mut keys = BTreeSet::new();
         for f in chunk {
-            keys.extend(cache.keys_for(Vintage::Drone, drone_rect(&Camera::new(pinhole, f.pose))));
+            keys.extend(cache.keys_for(Vintage::Drone, f.view_rect(dataset)));
         }
         cache.retain_exactly(&keys);
         chunk.par_iter().try_for_each(|f| {
             let mut r = Rng::keyed(dataset.seed, &[0xf5, f.index as u64]);
             let mut params = SensorParams::draw(&mut r);
             params.motion_px = params.motion_px.max(1.0); // the drone is moving
-            let img = render_drone(&cache, pinhole, f.pose, &params, &[0xf6, f.index as u64]);
+            let cam = f.camera(dataset);
+            let img = render_camera(&cache, &cam, &params, &[0xf6, f.index as u64]);
             write_jpeg(
                 &dir.join(format!("{:06}.JPG", f.index)),
                 &img,
-                pinhole.width,
-                pinhole.height,
+                cam.intrinsics.width,
+                cam.intrinsics.height,
                 params.jpeg_quality,
             )?;
             progress(
@@ -254,10 +334,17 @@ pub fn render_flight(
         })?;
     }
     let mut csv =
-        String::from("frame,time_s,lat,lon,alt_m,yaw_deg,pitch_deg,roll_deg,east_m,north_m,file\n");
+        String::from("frame,time_s,lat,lon,alt_m,yaw_deg,pitch_deg,roll_deg,east_m,north_m,file");
+    if flight.gimbal_pitch_deg.is_some() {
+        for c in GIMBAL_COLUMNS {
+            csv.push(',');
+            csv.push_str(c);
+        }
+    }
+    csv.push('\n');
     let half = dataset.area_m / 2.0;
     for f in &frames {
-        let _ = writeln!(
+        let _ = write!(
             csv,
             "{},{:.3},{:.7},{:.7},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},frames/{:06}.JPG",
             f.index,
@@ -272,6 +359,14 @@ pub fn render_flight(
             f.pose.y - half,
             f.index
         );
+        if let Some(g) = f.gimbal {
+            let _ = write!(
+                csv,
+                ",{:.6},{:.6},{:.6},{:.6},hfov:{}",
+                g.pitch_deg, g.roll_deg, g.yaw_deg, f.pose.alt, dataset.hfov_deg
+            );
+        }
+        csv.push('\n');
     }
     let path = out.join("trajectory.csv");
     std::fs::write(&path, csv).map_err(|e| SimError::io(&path, e))?;
@@ -448,6 +543,7 @@ mod tests {
             speed_mps: 10.0,
             fps: 2.0,
             yaw_jitter_deg: 0.0,
+            gimbal_pitch_deg: None,
         };
         let frames = plan_flight(&ds, &f).unwrap();
         assert_eq!(frames.len(), 81);
@@ -458,6 +554,47 @@ mod tests {
         assert!((frames[60].pose.y - 200.0).abs() < 1e-9 && frames[60].pose.yaw_deg.abs() < 1e-9);
         assert!(FlightSpec::parse_waypoints("1,2").is_err());
         assert!(FlightSpec::parse_waypoints("1,2,x").is_err());
+    }
+
+    #[test]
+    fn gimbal_flights_look_ahead_along_the_track_and_keep_the_nadir_poses() {
+        let ds = DatasetSpec::preset(Preset::Tiny, 3);
+        let nadir = FlightSpec {
+            waypoints: FlightSpec::parse_waypoints("100,100,80; 300,100,80").unwrap(),
+            ..FlightSpec::default_for(&ds)
+        };
+        let oblique = FlightSpec {
+            gimbal_pitch_deg: Some(-45.0),
+            ..nadir.clone()
+        };
+        let (a, b) = (
+            plan_flight(&ds, &nadir).unwrap(),
+            plan_flight(&ds, &oblique).unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        for (n, o) in a.iter().zip(&b) {
+            assert!(n.gimbal.is_none());
+            let g = o.gimbal.expect("a gimbal flight has attitudes");
+            assert!((g.pitch_deg + 45.0).abs() <= 3.0 && g.roll_deg.abs() <= 3.0);
+            // Same position and heading as the nadir flight: only the camera differs.
+            assert_eq!(
+                (n.pose.x, n.pose.y, n.pose.alt),
+                (o.pose.x, o.pose.y, o.pose.alt)
+            );
+            assert_eq!(n.pose.yaw_deg.rem_euclid(360.0), g.yaw_deg);
+            // Flying east, the image centre meets the ground about alt·tan 45° ahead.
+            let (gx, gy) = o.camera(&ds).principal_ground_point().unwrap();
+            let ahead = gx - o.pose.x;
+            assert!((60.0..100.0).contains(&ahead), "{ahead}");
+            assert!((gy - o.pose.y).abs() < 15.0);
+        }
+        for bad in [-95.0, -20.0, f64::NAN] {
+            let f = FlightSpec {
+                gimbal_pitch_deg: Some(bad),
+                ..nadir.clone()
+            };
+            assert!(plan_flight(&ds, &f).is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -5,9 +5,10 @@ use std::fmt::Write as _;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use ceusp_cli::eval::flight::{self, FlightSummary, FlyOptions, FrameResult};
+use ceusp_cli::eval::flight::{self, Attitude, FlightSummary, FlyOptions, FrameResult};
 use ceusp_edge::geo::{LocalFrame, LocalPoint};
 use ceusp_edge::track::Decision;
+use ceusp_encoder::preprocess::RectifyOptions;
 use clap::Args;
 use plotters::prelude::*;
 
@@ -54,6 +55,14 @@ pub struct FlyArgs {
     /// noise per axis (m/s): dead reckoning through stretches without fixes.
     #[arg(long, value_parser = num::positive)]
     pub odometry_sigma: Option<f64>,
+    /// Ground side of the rectified view of frames logged with a gimbal attitude, metres
+    /// (default: what the camera would see straight down from the same height).
+    #[arg(long, value_parser = num::positive)]
+    pub footprint_m: Option<f64>,
+    /// Match frames as shot even when the log has their gimbal attitude (to measure
+    /// what rectification buys).
+    #[arg(long)]
+    pub ignore_attitude: bool,
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
@@ -70,6 +79,15 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let matches_table = args.model_table.check(&args.model, &args.table, &view)?;
     let frames = flight::read_trajectory(&args.flight)?;
     let encoder = open_encoder(&args.model, args.size)?;
+    let attitude = if args.ignore_attitude {
+        Attitude::Ignore
+    } else {
+        Attitude::Rectify(RectifyOptions {
+            footprint_m: args.footprint_m,
+            out_px: None,
+        })
+    };
+    let rectified = !args.ignore_attitude && frames.iter().any(|f| f.pose.is_some());
     let mut opts = FlyOptions {
         false_fix_m: args.false_fix_m,
         odometry_sigma_mps: args.odometry_sigma,
@@ -82,7 +100,9 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(dir) = &args.calibration {
         let cal_frames = flight::read_trajectory(dir)?;
         let pb = bar(cal_frames.len(), "calibration frames");
-        let d = flight::encode_frames(&encoder, &cal_frames, None, &|n| pb.set_position(n as u64))?;
+        let d = flight::encode_frames(&encoder, &cal_frames, attitude, None, &|n| {
+            pb.set_position(n as u64)
+        })?;
         pb.finish_and_clear();
         let cal_run = flight::fly(&table, &cal_frames, &d, &opts)?;
         let cal = flight::calibrate(&cal_run, opts.false_fix_m)?;
@@ -110,7 +130,9 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     let pb = bar(frames.len(), "frames");
     let blur = args.segment.clone().filter(|_| args.blur_segment);
-    let d = flight::encode_frames(&encoder, &frames, blur, &|n| pb.set_position(n as u64))?;
+    let d = flight::encode_frames(&encoder, &frames, attitude, blur, &|n| {
+        pb.set_position(n as u64)
+    })?;
     pb.finish_and_clear();
     let run = flight::fly(&table, &frames, &d, &opts)?;
     let summary = flight::summarize(&run, &opts);
@@ -125,6 +147,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut json = serde_json::to_value(&summary)?;
     json["min_confidence"] = serde_json::json!(opts.tracker.min_confidence);
     json["model_matches_table"] = serde_json::json!(matches_table);
+    json["rectified"] = serde_json::json!(rectified);
     if let Some((s, r)) = &recovery {
         json["segment"] = serde_json::json!([s.start, s.end]);
         json["segment_blurred"] = serde_json::json!(args.blur_segment);
@@ -262,13 +285,14 @@ fn decision_name(d: Decision) -> String {
 fn frames_csv(run: &[FrameResult]) -> String {
     let mut s = String::from(
         "frame,time_s,true_lat,true_lon,raw_lat,raw_lon,raw_error_m,raw_confidence,\
-         tracked_lat,tracked_lon,tracked_error_m,sigma_m,state,decision,window_m\n",
+         tracked_lat,tracked_lon,tracked_error_m,sigma_m,state,decision,window_m,\
+         matched_lat,matched_lon\n",
     );
     let opt = |v: Option<f64>, digits: usize| v.map_or(String::new(), |v| format!("{v:.digits$}"));
     for r in run {
         let _ = writeln!(
             s,
-            "{},{:.3},{:.7},{:.7},{},{},{},{},{},{},{},{},{:?},{},{}",
+            "{},{:.3},{:.7},{:.7},{},{},{},{},{},{},{},{},{:?},{},{},{},{}",
             r.index,
             r.time_s,
             r.truth.lat_deg(),
@@ -283,7 +307,9 @@ fn frames_csv(run: &[FrameResult]) -> String {
             opt(r.tracked.map(|e| e.sigma_m), 1),
             r.state,
             decision_name(r.decision),
-            opt(r.window_m, 0)
+            opt(r.window_m, 0),
+            opt(r.raw_matched_ground().map(|p| p.lat_deg()), 7),
+            opt(r.raw_matched_ground().map(|p| p.lon_deg()), 7)
         );
     }
     s

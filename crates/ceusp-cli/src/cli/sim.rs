@@ -147,6 +147,10 @@ pub struct FlightArgs {
     /// Frames per second.
     #[arg(long, default_value_t = 1.0, value_parser = num::positive)]
     pub fps: f64,
+    /// A forward-looking gimbal camera at this pitch (−90 nadir … −30; e.g. −45), its
+    /// attitude logged per frame in `trajectory.csv` for `ceusp fly` to rectify from.
+    #[arg(long, allow_hyphen_values = true)]
+    pub gimbal_pitch: Option<f64>,
     /// Satellite tile grid step for the flight's table (`tiles/` + `tiles.csv`), metres.
     #[arg(long, default_value_t = TileGrid::default().spacing_m, value_parser = num::positive)]
     pub tile_spacing: f64,
@@ -243,6 +247,7 @@ fn run_flight(args: FlightArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     flight.speed_mps = args.speed;
     flight.fps = args.fps;
+    flight.gimbal_pitch_deg = args.gimbal_pitch;
     let n = ceusp_sim::flight::plan_flight(&spec, &flight)?.len();
     let grid = TileGrid {
         spacing_m: args.tile_spacing,

@@ -5,6 +5,10 @@
 //!
 //! A flight directory is what `ceusp sim flight` writes (or a real log in the same
 //! layout): `trajectory.csv` with `frame,time_s,lat,lon,…,file` columns and the frames.
+//! A log that also carries the gimbal attitude (`gimbal_pitch,gimbal_roll,gimbal_yaw,
+//! agl_m,camera`, as in `pose.csv`) has every frame rectified to a north-up nadir view
+//! before encoding; the matched ground point is then mapped back to the drone, which is
+//! what the tracker follows and what is scored.
 //!
 //! ```no_run
 //! use ceusp_encoder::{Encoder, InputContract};
@@ -25,15 +29,20 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::{percentile, EvalError};
-use ceusp_edge::geo::{haversine_m, GeoPoint};
+use ceusp_edge::geo::{haversine_m, GeoPoint, LocalFrame, LocalPoint};
 use ceusp_edge::localize::{Fix, Localizer};
-use ceusp_edge::search::{top_k, QueryBuf, TopK};
+use ceusp_edge::rectify::GimbalPose;
+use ceusp_edge::search::{top_k, GeoWindow, QueryBuf, TopK};
 use ceusp_edge::table::TableView;
 use ceusp_edge::track::{
     Calibration, Decision, Estimate, Odometry, TrackState, Tracker, TrackerConfig,
 };
+use ceusp_encoder::preprocess::{self, RectifyOptions};
 use ceusp_encoder::Encoder;
+use ceusp_sim::dataset::FramePose;
+use ceusp_sim::flight::GIMBAL_COLUMNS;
 use ceusp_sim::rng::Rng;
+use rayon::prelude::*;
 
 /// Matches the localizer sees per frame.
 pub const TOP_K: usize = 16;
@@ -58,10 +67,12 @@ pub struct FlightFrame {
     pub truth: GeoPoint,
     /// The image.
     pub path: PathBuf,
+    /// The gimbal attitude, when the log has [`GIMBAL_COLUMNS`].
+    pub pose: Option<FramePose>,
 }
 
 /// Reads `dir/trajectory.csv` (header with at least `frame`, `time_s`, `lat`, `lon`,
-/// `file`; file names relative to `dir`).
+/// `file`; file names relative to `dir`; with all of [`GIMBAL_COLUMNS`] or none).
 pub fn read_trajectory(dir: &Path) -> Result<Vec<FlightFrame>, EvalError> {
     let csv = dir.join("trajectory.csv");
     let text = std::fs::read_to_string(&csv).map_err(|source| EvalError::Io {
@@ -90,6 +101,31 @@ pub fn read_trajectory(dir: &Path) -> Result<Vec<FlightFrame>, EvalError> {
         col("lon")?,
         col("file")?,
     );
+    let attitude: Vec<Option<usize>> = GIMBAL_COLUMNS
+        .iter()
+        .map(|c| header.iter().position(|h| h == c))
+        .collect();
+    let attitude: Option<Vec<usize>> = match attitude.iter().filter(|c| c.is_some()).count() {
+        0 => None,
+        n if n == GIMBAL_COLUMNS.len() => Some(attitude.into_iter().flatten().collect()),
+        _ => {
+            let missing: Vec<&str> = GIMBAL_COLUMNS
+                .iter()
+                .zip(&attitude)
+                .filter(|(_, c)| c.is_none())
+                .map(|(n, _)| *n)
+                .collect();
+            return Err(EvalError::BadCsv {
+                path: csv.clone(),
+                line: 1,
+                reason: format!(
+                    "the gimbal attitude needs all of `{}`; missing `{}`",
+                    GIMBAL_COLUMNS.join(","),
+                    missing.join(",")
+                ),
+            });
+        }
+    };
     let mut out: Vec<FlightFrame> = Vec::new();
     for (n, line) in lines {
         if line.trim().is_empty() {
@@ -126,11 +162,33 @@ pub fn read_trajectory(dir: &Path) -> Result<Vec<FlightFrame>, EvalError> {
         if !path.is_file() {
             return Err(EvalError::MissingFile(path));
         }
+        let pose = match &attitude {
+            None => None,
+            Some(c) => {
+                let pose = GimbalPose {
+                    pitch_deg: num(c[0])?,
+                    roll_deg: num(c[1])?,
+                    yaw_deg: num(c[2])?,
+                    agl_m: num(c[3])?,
+                };
+                pose.validate()
+                    .map_err(|e| bad(format!("gimbal attitude: {e}")))?;
+                let camera = get(c[4])?;
+                if camera.is_empty() {
+                    return Err(bad("camera: empty".into()));
+                }
+                Some(FramePose {
+                    pose,
+                    camera: camera.to_string(),
+                })
+            }
+        };
         out.push(FlightFrame {
             index,
             time_s,
             truth,
             path,
+            pose,
         });
     }
     if out.is_empty() {
@@ -143,27 +201,72 @@ pub fn read_trajectory(dir: &Path) -> Result<Vec<FlightFrame>, EvalError> {
 /// motion or a dirty lens, that still goes through the whole pipeline.
 pub const SPOIL_BLUR_SIGMA: f32 = 6.0;
 
-/// Descriptors of the frames, in order; frames whose index is in `spoil` are blurred
-/// (see [`SPOIL_BLUR_SIGMA`]) before encoding.
+/// One encoded frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EncodedFrame {
+    /// The descriptor.
+    pub descriptor: Vec<f32>,
+    /// For a rectified frame: the matched ground point (the rectified view's centre)
+    /// relative to the drone, metres east and north. `None`: the frame is matched as
+    /// shot, and its fix is the drone's position.
+    pub ground_offset_m: Option<(f64, f64)>,
+}
+
+/// How [`encode_frames`] treats frames with a gimbal attitude.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum Attitude {
+    /// Rectify them with these options (the default: `locate --pose`'s footprint).
+    Rectify(RectifyOptions),
+    /// Match every frame as shot, ignoring the attitude (to measure what rectification
+    /// buys).
+    #[default]
+    Ignore,
+}
+
+/// The frames' descriptors, in order, both cores in parallel; frames whose index is in
+/// `spoil` are blurred (see [`SPOIL_BLUR_SIGMA`]) after any rectification, before
+/// encoding.
 pub fn encode_frames(
     encoder: &Encoder,
     frames: &[FlightFrame],
+    attitude: Attitude,
     spoil: Option<Range<usize>>,
     progress: &(dyn Fn(usize) + Sync),
-) -> Result<Vec<Vec<f32>>, EvalError> {
-    super::encode_files(
-        encoder,
-        frames,
-        |f| &f.path,
-        |f, rgb| {
+) -> Result<Vec<EncodedFrame>, EvalError> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let size = encoder.contract().size;
+    frames
+        .par_iter()
+        .map(|f| {
+            let img = preprocess::load_frame(&f.path)?;
+            let (img, ground_offset_m) = match (&f.pose, attitude) {
+                (Some(p), Attitude::Rectify(options)) => {
+                    let (rgb, view) = preprocess::rectified(&img, &p.pose, &p.camera, options)
+                        .map_err(|e| e.with_path(&f.path))?;
+                    (
+                        image::DynamicImage::ImageRgb8(rgb),
+                        Some(view.centre_offset_m()),
+                    )
+                }
+                _ => (img, None),
+            };
+            let mut rgb = preprocess::rgb_resized(&img, size);
             if spoil.as_ref().is_some_and(|r| r.contains(&f.index)) {
-                image::imageops::blur(&rgb, SPOIL_BLUR_SIGMA)
-            } else {
-                rgb
+                rgb = image::imageops::blur(&rgb, SPOIL_BLUR_SIGMA);
             }
-        },
-        progress,
-    )
+            let descriptor = encoder.encode_rgb8(rgb.as_raw())?;
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            Ok(EncodedFrame {
+                descriptor,
+                ground_offset_m,
+            })
+        })
+        .collect()
+}
+
+/// `p` moved by `(east, north)` metres.
+fn offset(p: GeoPoint, (east_m, north_m): (f64, f64)) -> GeoPoint {
+    LocalFrame::new(p).to_geo(LocalPoint { east_m, north_m })
 }
 
 /// How a flight is localized and scored.
@@ -214,12 +317,22 @@ pub struct FrameResult {
     pub decision: Decision,
     /// Radius of the search window, metres (`None`: full scan).
     pub window_m: Option<f64>,
+    /// The rectified view's centre relative to the drone, metres east and north
+    /// ([`EncodedFrame::ground_offset_m`]); the fixes above are the drone's.
+    pub ground_offset_m: Option<(f64, f64)>,
 }
 
 impl FrameResult {
     /// Error of the per-frame fix, metres.
     pub fn raw_error_m(&self) -> Option<f64> {
         self.raw.map(|f| haversine_m(f.position, self.truth))
+    }
+
+    /// The ground point the per-frame fix matched (the drone's fix plus the view's
+    /// offset; the fix itself for frames matched as shot).
+    pub fn raw_matched_ground(&self) -> Option<GeoPoint> {
+        self.raw
+            .map(|f| offset(f.position, self.ground_offset_m.unwrap_or((0.0, 0.0))))
     }
 
     /// Error of the tracked estimate, metres.
@@ -232,14 +345,14 @@ impl FrameResult {
 pub fn fly(
     table_image: &[u8],
     frames: &[FlightFrame],
-    descriptors: &[Vec<f32>],
+    encoded: &[EncodedFrame],
     opts: &FlyOptions,
 ) -> Result<Vec<FrameResult>, EvalError> {
-    if frames.len() != descriptors.len() {
+    if frames.len() != encoded.len() {
         return Err(EvalError::BadInput(format!(
             "{} frames but {} descriptors",
             frames.len(),
-            descriptors.len()
+            encoded.len()
         )));
     }
     if let Some(sigma) = opts.odometry_sigma_mps {
@@ -264,7 +377,7 @@ pub fn fly(
     let frame = ceusp_edge::geo::LocalFrame::new(first.truth);
     // The simulated odometry noise: standard normal samples, the same on every run.
     let mut noise = Rng::new(ODOMETRY_NOISE_SEED);
-    for (i, (f, d)) in frames.iter().zip(descriptors).enumerate() {
+    for (i, (f, e)) in frames.iter().zip(encoded).enumerate() {
         let odometry = opts.odometry_sigma_mps.and_then(|sigma| {
             let (a, b) = (
                 &frames[i.saturating_sub(1)],
@@ -278,16 +391,26 @@ pub fn fly(
                 sigma_mps: sigma,
             })
         });
-        let q = QueryBuf::prepare(&table, d)?;
+        // Tiles are matched where the camera looked; the tracker follows the drone.
+        let ground = e.ground_offset_m.unwrap_or((0.0, 0.0));
+        let to_drone = |fix: Fix| Fix {
+            position: offset(fix.position, (-ground.0, -ground.1)),
+            ..fix
+        };
+        let q = QueryBuf::prepare(&table, &e.descriptor)?;
         let full: TopK<TOP_K> = top_k(&table, &q.as_query(), None)?;
-        let raw = opts.localizer.fix(&full).ok();
+        let raw = opts.localizer.fix(&full).ok().map(to_drone);
         tracker.predict(f.time_s, odometry)?;
         let window = tracker.search_window();
         let windowed = match window {
             None => raw,
             Some(w) => {
-                let top: TopK<TOP_K> = top_k(&table, &q.as_query(), Some(&w))?;
-                opts.localizer.fix(&top).ok()
+                let on_ground = GeoWindow {
+                    centre: offset(w.centre, ground),
+                    ..w
+                };
+                let top: TopK<TOP_K> = top_k(&table, &q.as_query(), Some(&on_ground))?;
+                opts.localizer.fix(&top).ok().map(to_drone)
             }
         };
         let t = match (window, full.first()) {
@@ -304,6 +427,7 @@ pub fn fly(
             state: t.state,
             decision: t.decision,
             window_m: window.map(|w| w.radius_m),
+            ground_offset_m: e.ground_offset_m,
         });
     }
     Ok(out)
@@ -499,7 +623,52 @@ mod tests {
             time_s,
             truth: GeoPoint::from_degrees(30.0, 120.0).unwrap(),
             path: PathBuf::from("frame.jpg"),
+            pose: None,
         }
+    }
+
+    fn as_shot(descriptor: Vec<f32>) -> EncodedFrame {
+        EncodedFrame {
+            descriptor,
+            ground_offset_m: None,
+        }
+    }
+
+    /// A rectified frame matches the ground it looked at; the fix, the track and the
+    /// error are the drone's, and the matched point is kept beside it.
+    #[test]
+    fn rectified_fixes_are_mapped_back_to_the_drone() {
+        let table = tiny_table();
+        // Tile 2 lies 111.2 m north of tile 1; the camera looked that far ahead.
+        let north = ceusp_edge::geo::haversine_m(
+            GeoPoint::from_degrees(30.0, 120.0).unwrap(),
+            GeoPoint::from_degrees(30.001, 120.0).unwrap(),
+        );
+        let looked_ahead = EncodedFrame {
+            descriptor: vec![0.0, 1.0, 0.0, 0.0],
+            ground_offset_m: Some((0.0, north)),
+        };
+        let run = fly(
+            &table,
+            &[frame_at(0.0)],
+            &[looked_ahead],
+            &FlyOptions::default(),
+        )
+        .unwrap();
+        let r = &run[0];
+        assert_eq!(r.raw.unwrap().best_tile, 2);
+        assert!(r.raw_error_m().unwrap() < 0.5, "{:?}", r.raw_error_m());
+        let matched = r.raw_matched_ground().unwrap();
+        assert!((matched.lat_deg() - 30.001).abs() < 1e-6, "{matched:?}");
+        // As shot, the same match is the drone's position: 111 m off.
+        let run = fly(
+            &table,
+            &[frame_at(0.0)],
+            &[as_shot(vec![0.0, 1.0, 0.0, 0.0])],
+            &FlyOptions::default(),
+        )
+        .unwrap();
+        assert!((run[0].raw_error_m().unwrap() - north).abs() < 0.5);
     }
 
     #[test]
@@ -514,7 +683,8 @@ mod tests {
             tracker: bad,
             ..FlyOptions::default()
         };
-        let (table, frames, descriptors) = (tiny_table(), [frame_at(0.0)], [vec![1.0f32; 4]]);
+        let (table, frames, descriptors) =
+            (tiny_table(), [frame_at(0.0)], [as_shot(vec![1.0f32; 4])]);
         let e = fly(&table, &frames, &descriptors, &opts).unwrap_err();
         assert!(
             matches!(e, EvalError::Track(TrackError::BadParameter)),
@@ -531,7 +701,7 @@ mod tests {
             format!("tracker: {}", TrackError::BadParameter)
         );
         // A descriptor of the wrong length: the search core's typed error.
-        let wrong = [vec![1.0f32; 3]];
+        let wrong = [as_shot(vec![1.0f32; 3])];
         let e = fly(&table, &frames, &wrong, &FlyOptions::default()).unwrap_err();
         assert!(matches!(e, EvalError::Search(_)), "{e:?}");
         assert!(std::error::Error::source(&e).is_some());
@@ -581,6 +751,34 @@ mod tests {
             Err(EvalError::BadCsv { .. })
         ));
         assert_eq!(with_rows("0,0,30.1,120.1,a.jpg\n").unwrap().len(), 1);
+        // The gimbal attitude: all five columns or none, each checked.
+        let with_attitude = |header: &str, row: &str| {
+            let csv = format!("frame,time_s,lat,lon,file,{header}\n0,0,30.1,120.1,a.jpg,{row}\n");
+            std::fs::write(dir.join("trajectory.csv"), csv).unwrap();
+            read_trajectory(&dir)
+        };
+        let all = "gimbal_pitch,gimbal_roll,gimbal_yaw,agl_m,camera";
+        let f = with_attitude(all, "-45,0.5,90,80,hfov:77.32").unwrap();
+        let p = f[0].pose.as_ref().expect("the attitude is read");
+        assert_eq!(
+            (p.pose.pitch_deg, p.pose.yaw_deg, p.pose.agl_m),
+            (-45.0, 90.0, 80.0)
+        );
+        assert_eq!(p.camera, "hfov:77.32");
+        let e = with_attitude("gimbal_pitch,gimbal_yaw,agl_m", "-45,90,80").unwrap_err();
+        assert!(
+            matches!(&e, EvalError::BadCsv { line: 1, reason, .. } if reason.contains("gimbal_roll,camera")),
+            "{e}"
+        );
+        for bad_row in ["10,0,90,80,hfov:77", "-45,0,90,-5,hfov:77", "-45,0,90,80,"] {
+            assert!(
+                matches!(
+                    with_attitude(all, bad_row),
+                    Err(EvalError::BadCsv { line: 2, .. })
+                ),
+                "{bad_row}"
+            );
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
