@@ -12,10 +12,11 @@
 //!
 //! ```no_run
 //! use ceusp_encoder::{Encoder, InputContract};
-//! use ceusp_cli::eval::flight::{self, FlyOptions};
+//! use ceusp_cli::eval::flight::{self, Attitude, FlyOptions};
 //! let frames = flight::read_trajectory("flight".as_ref())?;
-//! let enc = Encoder::load("models/bundled/ceusp_edge_int8.onnx".as_ref(), InputContract::new(160))?;
-//! let d = flight::encode_frames(&enc, &frames, None, &|_| {})?;
+//! let enc = Encoder::load("models/bundled/ceusp_edge_int8.onnx".as_ref(), InputContract::new(224))?;
+//! let rectify = Attitude::Rectify(Default::default()); // frames logged with a gimbal attitude
+//! let d = flight::encode_frames(&enc, &frames, rectify, None, &|_| {})?;
 //! let table = std::fs::read("table.bin")?;
 //! let run = flight::fly(&table, &frames, &d, &FlyOptions::default())?;
 //! let s = flight::summarize(&run, &FlyOptions::default());
