@@ -172,16 +172,9 @@ pub fn read_trajectory(dir: &Path) -> Result<Vec<FlightFrame>, EvalError> {
                     yaw_deg: num(c[2])?,
                     agl_m: num(c[3])?,
                 };
-                pose.validate()
-                    .map_err(|e| bad(format!("gimbal attitude: {e}")))?;
-                let camera = get(c[4])?;
-                if camera.is_empty() {
-                    return Err(bad("camera: empty".into()));
-                }
-                Some(FramePose {
-                    pose,
-                    camera: camera.to_string(),
-                })
+                let row = FramePose::checked(pose, get(c[4])?)
+                    .map_err(|reason| bad(format!("gimbal attitude, {reason}")))?;
+                Some(row)
             }
         };
         out.push(FlightFrame {

@@ -35,6 +35,22 @@ pub struct FramePose {
     pub camera: String,
 }
 
+impl FramePose {
+    /// A checked row: the pose validated, the camera spec not empty (the reason otherwise,
+    /// for the caller to put beside its file and line). Shared by `pose.csv` and the
+    /// attitude columns of a flight log.
+    pub fn checked(pose: GimbalPose, camera: &str) -> Result<FramePose, String> {
+        pose.validate().map_err(|e| format!("pose: {e}"))?;
+        if camera.is_empty() {
+            return Err("camera: empty".into());
+        }
+        Ok(FramePose {
+            pose,
+            camera: camera.to_string(),
+        })
+    }
+}
+
 /// The poses of a set of frames, by the frame's path.
 #[derive(Clone, Debug, Default)]
 pub struct PoseTable {
@@ -102,15 +118,8 @@ impl PoseTable {
                 yaw_deg: number(3)?,
                 agl_m: number(4)?,
             };
-            pose.validate().map_err(|e| bad(n, format!("pose: {e}")))?;
-            if cols[5].is_empty() {
-                return Err(bad(n, "camera: empty".into()));
-            }
+            let row = FramePose::checked(pose, cols[5]).map_err(|reason| bad(n, reason))?;
             let file = base.join(cols[0]);
-            let row = FramePose {
-                pose,
-                camera: cols[5].to_string(),
-            };
             if by_path.insert(file, row).is_some() {
                 return Err(bad(n, format!("{} listed twice", cols[0])));
             }
