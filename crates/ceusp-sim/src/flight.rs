@@ -225,7 +225,7 @@ pub fn plan_flight(
         };
         let heading = (b.x - a.x).atan2(b.y - a.y).to_degrees();
         let mut r = Rng::keyed(dataset.seed, &[0xf1, i as u64]);
-        let mut pose = Pose {
+        let pose = Pose {
             x: a.x + (b.x - a.x) * t,
             y: a.y + (b.y - a.y) * t,
             alt: a.alt + (b.alt - a.alt) * t,
@@ -248,25 +248,16 @@ pub fn plan_flight(
                 roll_deg: g.normal().clamp(-3.0, 3.0),
             }
         });
-        if let Some(g) = gimbal {
-            pose = Camera::from_gimbal(
-                dataset.pinhole(),
-                pose.x,
-                pose.y,
-                pose.alt,
-                g.yaw_deg,
-                g.pitch_deg,
-                g.roll_deg,
-            )
-            .pose;
-        }
-        frames.push(FlightFrame {
+        let mut frame = FlightFrame {
             index: i,
             time_s: i as f64 / flight.fps,
             pose,
             gimbal,
             position: geo.to_geo(pose.x, pose.y),
-        });
+        };
+        // A gimbal camera's pose is the one `Camera::from_gimbal` sets (same position).
+        frame.pose = frame.camera(dataset).pose;
+        frames.push(frame);
     }
     Ok(frames)
 }
