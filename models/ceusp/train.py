@@ -66,7 +66,7 @@ PRESETS: dict[str, dict] = {
         "epochs": 60,
         "lr_backbone": 0.003,
         "lr_rest": 0.01,
-        "bf16": True,
+        "bf16": "auto",
         "channels_last": False,
         "warmup_epochs": 1,
         "eval_every": 10,
@@ -82,13 +82,29 @@ PRESETS: dict[str, dict] = {
         "epochs": 12,
         "lr_backbone": 0.0,
         "lr_rest": 0.01,
-        "bf16": True,
+        "bf16": "auto",
         "channels_last": True,
         "warmup_epochs": 1,
         "eval_every": 0,
         "augment": "strong",
     },
 }
+
+
+def native_bf16(cpuinfo: str | None = None) -> bool:
+    """Whether this CPU has bf16 dot-product instructions (AVX-512 BF16, AMX, Arm BF16).
+
+    Without them PyTorch emulates bf16 autocast: the edge preset's step ran 8x slower
+    than fp32 on an AVX2-only EPYC (7.2 vs 58 img/s), so "auto" picks fp32 there.
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+    flags = " ".join(line.split(":", 1)[1] for line in cpuinfo.splitlines()
+                     if line.lower().startswith(("flags", "features")) and ":" in line)
+    return bool({"avx512_bf16", "amx_bf16", "bf16"} & set(flags.split()))
 
 
 def scaled(paper_value: int, epochs: int) -> int:
@@ -187,6 +203,8 @@ def resolve(args: argparse.Namespace) -> argparse.Namespace:
         args.fss_every = scaled(PAPER_FSS_EVERY, args.epochs)
     if args.pad is None:
         args.pad = round(10 * args.img_size / 256)
+    if args.bf16 == "auto":  # a preset's choice: bf16 where the hardware has it
+        args.bf16 = args.device == "cuda" or native_bf16()
     if args.amp is None:
         args.amp = "bf16" if args.bf16 else "none"
     for key, default in (("pretrained", None), ("freeze_backbone", False), ("augment", "basic")):

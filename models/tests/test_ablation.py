@@ -182,3 +182,29 @@ def test_train_options_build_and_record_the_switches() -> None:
     assert {k: model.config()[k] for k in want} == want and model.descriptor_dim == 1536
     recorded = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()}  # as config.json
     assert {k: recorded[k] for k in want} == want
+
+
+def test_ablation_study_trains_each_variant_once_and_reports_it_beside_the_paper(tiny_dataset, tmp_path) -> None:
+    from ceusp import ablation
+
+    argv = ["--data", str(tiny_dataset), "--eval", f"tiny={tiny_dataset}", "--out", str(tmp_path / "study"),
+            "--only", "ceusp,no_caci", "--seeds", "0,1", "--epochs", "1", "--max-steps", "1", "--img-size", "64", "--batch-size", "4"]
+    results = ablation.main(argv)
+    assert [(r["variant"], r["seeds"]) for r in results] == [("ceusp", [0, 1]), ("no_caci", [0, 1])]
+    runs = [(n, s) for s in (0, 1) for n in ("ceusp", "no_caci")]
+    configs = [json.loads((tmp_path / "study" / f"seed{s}" / n / "config.json").read_text()) for n, s in runs]
+    assert [(c["caci"], c["seed"]) for c in configs] == [("paper", 0), ("none", 0), ("paper", 1), ("none", 1)]
+    assert all(c["epochs"] == 1 and c["img_size"] == 64 for c in configs)
+    r1 = results[0]["splits"]["tiny"]
+    assert r1["r1"] == pytest.approx(sum(r1["r1_seeds"]) / 2)
+    md = (tmp_path / "study" / "ABLATION.md").read_text()
+    assert "| w/o CACI | 88.42 | -1.03 |" in md
+    assert "untrained ImageNet GAP" in md and "python -m ceusp.ablation --data" in md
+    assert "Seed-to-seed noise" in md
+    # Resuming: a variant with a result is scored from it, not trained again.
+    stamp = (tmp_path / "study" / "seed0" / "ceusp" / "model.pt").stat().st_mtime_ns
+    again = ablation.main(argv)
+    assert again == results
+    assert (tmp_path / "study" / "seed0" / "ceusp" / "model.pt").stat().st_mtime_ns == stamp
+    with pytest.raises(SystemExit, match="unknown variants"):
+        ablation.main([*argv[:-10], "--only", "no_such"])

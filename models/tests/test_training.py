@@ -79,3 +79,19 @@ def test_train_cli_with_resume(tiny_dataset, tmp_path) -> None:
     log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in log] == [1, 2, 3]
     assert (tmp_path / "model.pt").is_file()
+
+
+def test_presets_use_bf16_only_where_the_cpu_has_it(monkeypatch) -> None:
+    from ceusp import train
+
+    zen4 = "processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16 fma\n"
+    avx2 = "processor\t: 0\nflags\t\t: fpu sse2 avx2 fma\n"
+    arm = "processor\t: 0\nFeatures\t: fp asimd asimddp bf16 i8mm\n"
+    assert train.native_bf16(zen4) and train.native_bf16(arm) and not train.native_bf16(avx2)
+    for has, amp in ((True, "bf16"), (False, "none")):
+        monkeypatch.setattr(train, "native_bf16", lambda has=has: has)
+        for preset in ("cpu", "edge"):
+            a = train.resolve(train.build_parser().parse_args(["--data", "d", "--out", "o", "--preset", preset]))
+            assert (a.bf16, a.amp) == (has, amp)
+        forced = train.resolve(train.build_parser().parse_args(["--data", "d", "--out", "o", "--preset", "edge", "--bf16"]))
+        assert forced.amp == "bf16"
