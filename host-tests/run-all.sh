@@ -36,9 +36,9 @@ cargo fmt --all -- --check
 # one build of tract per profile (release; debug for the debug tests).
 step "clippy: host, the whole workspace"
 cargo clippy --workspace --all-targets -- -D warnings
-step "clippy: $THUMB, no default features (no allocator), with and without defmt"
+step "clippy: $THUMB, no default features (no allocator), and with defmt + mavlink"
 cargo clippy -p ceusp-edge --lib --no-default-features --target "$THUMB" -- -D warnings
-cargo clippy -p ceusp-edge --lib --no-default-features --features defmt --target "$THUMB" -- -D warnings
+cargo clippy -p ceusp-edge --lib --no-default-features --features defmt,mavlink --target "$THUMB" -- -D warnings
 
 step "rustdoc: the crates' docs build without warnings (broken links fail)"
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --workspace
@@ -83,9 +83,9 @@ step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (releas
 cargo test --workspace --release
 
 step "tests in debug (overflow checks on): the core's unit tests and the bad-input suites"
-# The core alone builds no tract; host-tests' graph includes ceusp-cli (one debug tract).
+# Neither builds tract: the core alone, and host-tests without its `encoder` feature.
 cargo test -p ceusp-edge --lib
-cargo test -p host-tests --test robustness --test table_format
+cargo test -p host-tests --no-default-features --test robustness --test table_format
 
 step "miri: the core's unit tests (undefined behaviour, pointer misuse; MIRI_KERNELS=1 adds the native kernels' baselines)"
 bash host-tests/miri.sh
