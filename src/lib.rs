@@ -40,6 +40,7 @@
 //! ## Features
 //! - `std` (default): the table builder that writes a `Vec<u8>`, `std::error` integration.
 //! - `defmt`: `defmt::Format` on the public types, for firmware logs.
+//! - `mavlink`: `GPS_INPUT` frames for PX4 / ArduPilot from the tracker's output.
 //!
 //! ## The other crates of the workspace
 //! - `ceusp-encoder`: the ONNX encoder (tract-onnx) and the image preprocessing of the
@@ -58,6 +59,8 @@ pub mod descriptor;
 mod error;
 pub mod geo;
 pub mod localize;
+#[cfg(feature = "mavlink")]
+pub mod mavlink;
 pub mod metrics;
 pub mod protocol;
 pub mod rectify;

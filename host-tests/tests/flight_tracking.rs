@@ -7,11 +7,15 @@
 //! `cargo test --release -p host-tests --test flight_tracking -- --nocapture` prints the
 //! numbers.
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::sync::OnceLock;
 
-use ceusp_cli::eval::flight::{self, Attitude, FlyOptions};
+use ceusp_cli::eval::flight::{self, Attitude, FlyOptions, FrameResult};
 use ceusp_cli::eval::{self, Split, TableCodec};
+use ceusp_cli::mavlink_out::{self, Endpoint};
+use ceusp_edge::mavlink::GpsInputConfig;
 use ceusp_edge::track::TrackState;
 use ceusp_encoder::{Encoder, InputContract};
 use ceusp_sim::flight::{render_flight, render_tile_grid, FlightSpec, TileGrid};
@@ -143,6 +147,74 @@ fn tracked_error_beats_per_frame_error_and_stays_inside_the_gate() {
         .abstention
         .windows(2)
         .all(|w| w[1].coverage <= w[0].coverage));
+    gps_input_decodes_in_pymavlink(&run);
+}
+
+/// The run as the autopilot receives it (`ceusp fly --mavlink file:…`), decoded by
+/// pymavlink (host-tests/scripts/mavlink_decode.py, in the toolchain's venv) and checked
+/// frame by frame against the tracker's output; one flipped byte must fail it.
+fn gps_input_decodes_in_pymavlink(run: &[FrameResult]) {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("flight-tracking-mavlink");
+    std::fs::create_dir_all(&dir).unwrap();
+    let frames = mavlink_out::gps_input_frames(run, GpsInputConfig::default()).unwrap();
+    let recording = dir.join("gps_input.bin");
+    mavlink_out::send(&Endpoint::File(recording.clone()), run, &frames, false).unwrap();
+    let mut csv = String::from(
+        "time_usec,fix_type,lat,lon,vn,ve,horiz_accuracy,ignore_flags,system_id,component_id\n",
+    );
+    // Altitude, HDOP, VDOP, vertical velocity, speed and vertical accuracy: not ours.
+    let tracking_flags = 1 | 2 | 4 | 16 | 32 | 128;
+    for r in run {
+        let t = (r.time_s * 1e6).round() as u64;
+        let _ = match r.tracked {
+            Some(e) => writeln!(
+                csv,
+                "{t},3,{},{},{},{},{},{tracking_flags},1,220",
+                e.position.lat_e7(),
+                e.position.lon_e7(),
+                e.velocity_e_n_mps[1] as f32,
+                e.velocity_e_n_mps[0] as f32,
+                e.sigma_m as f32
+            ),
+            None => writeln!(csv, "{t},0,0,0,0,0,0,255,1,220"),
+        };
+    }
+    let expected = dir.join("expected.csv");
+    std::fs::write(&expected, csv).unwrap();
+    let venv = std::env::var_os("CEUSP_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").unwrap()).join(".cache/ceusp-edge/venv")
+        });
+    let decode = |path: &Path| {
+        Command::new(venv.join("bin/python"))
+            .arg(repo().join("host-tests/scripts/mavlink_decode.py"))
+            .args([path, expected.as_path()])
+            .output()
+            .unwrap_or_else(|e| {
+                panic!(
+                    "{}: {e} (bash models/setup.sh makes the venv)",
+                    venv.display()
+                )
+            })
+    };
+    let ok = decode(&recording);
+    println!("pymavlink: {}", String::from_utf8_lossy(&ok.stdout).trim());
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let mut bytes = std::fs::read(&recording).unwrap();
+    bytes[frames[0].len() + 20] ^= 0x01; // a payload byte of the second frame
+    let corrupt = dir.join("gps_input_corrupt.bin");
+    std::fs::write(&corrupt, bytes).unwrap();
+    let bad = decode(&corrupt);
+    assert!(
+        !bad.status.success(),
+        "a corrupted frame decoded: {}",
+        String::from_utf8_lossy(&bad.stdout)
+    );
 }
 
 /// The same route flown with a forward-looking gimbal at 45° off nadir, the attitude in

@@ -10,3 +10,4 @@
 
 pub mod eval;
 pub mod fsio;
+pub mod mavlink_out;

@@ -6,7 +6,9 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use ceusp_cli::eval::flight::{self, Attitude, FlightSummary, FlyOptions, FrameResult};
+use ceusp_cli::mavlink_out;
 use ceusp_edge::geo::{LocalFrame, LocalPoint};
+use ceusp_edge::mavlink::GpsInputConfig;
 use ceusp_edge::track::Decision;
 use ceusp_encoder::preprocess::RectifyOptions;
 use clap::Args;
@@ -63,6 +65,21 @@ pub struct FlyArgs {
     /// what rectification buys).
     #[arg(long)]
     pub ignore_attitude: bool,
+    /// Send the tracker's output to an autopilot as MAVLink `GPS_INPUT`, one frame per
+    /// flight frame: `udp:HOST:PORT`, `serial:DEVICE` (baud set beforehand) or `file:PATH`
+    /// (a recording). README: "MAVLink out" for the PX4 / ArduPilot parameters.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub mavlink: Option<ceusp_cli::mavlink_out::Endpoint>,
+    /// Send each frame at its flight time (a real-time replay) instead of back to back.
+    #[arg(long, requires = "mavlink")]
+    pub mavlink_pace: bool,
+    /// MAVLink system id of the sender (the vehicle's).
+    #[arg(long, default_value_t = 1, requires = "mavlink")]
+    pub mavlink_system_id: u8,
+    /// Send HDOP as horizontal accuracy / this (metres); by default HDOP is flagged as
+    /// not provided. ArduPilot's arming check compares HDOP with GPS_HDOP_GOOD.
+    #[arg(long, value_parser = num::positive, requires = "mavlink")]
+    pub mavlink_hdop_uere_m: Option<f64>,
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
@@ -174,6 +191,23 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
             100.0 * false_fixes as f64 / e.len().max(1) as f64
         );
         json["per_frame_calibrated_threshold"] = serde_json::json!(t);
+    }
+    if let Some(endpoint) = &args.mavlink {
+        let config = GpsInputConfig {
+            system_id: args.mavlink_system_id,
+            hdop_uere_m: args.mavlink_hdop_uere_m.map(|u| u as f32),
+            ..GpsInputConfig::default()
+        };
+        let frames = mavlink_out::gps_input_frames(&run, config)?;
+        mavlink_out::send(endpoint, &run, &frames, args.mavlink_pace)
+            .map_err(|e| format!("MAVLink to {endpoint:?}: {e}"))?;
+        let fixes = run.iter().filter(|r| r.tracked.is_some()).count();
+        println!(
+            "sent {} GPS_INPUT frames to {endpoint:?}: {fixes} with a 3-D fix, {} without (tracker abstaining)",
+            frames.len(),
+            frames.len() - fixes
+        );
+        json["mavlink_frames"] = serde_json::json!(frames.len());
     }
     ceusp_cli::fsio::write_atomic(
         &out.join("summary.json"),
