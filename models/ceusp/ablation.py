@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -115,7 +116,10 @@ def run_variant(args: argparse.Namespace, variant: Variant, seed: int, splits) -
     cmd = [sys.executable, "-m", "ceusp.train", *train_args(args, variant, seed, run)]
     print(f"[{variant.name}, seed {seed}] {' '.join(cmd[1:])}", flush=True)
     start = time.perf_counter()
-    subprocess.run(cmd, check=True)
+    # The toolchain's root on the child's path, wherever the study was started from.
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+    subprocess.run(cmd, check=True, env=env)
     seconds = time.perf_counter() - start
     model = load_checkpoint_model(run / "model.pt")
     result = {"variant": variant.name, "seed": seed, "label": variant.label, "args": list(variant.args),
