@@ -72,31 +72,30 @@ pub fn send(
     frames: &[Vec<u8>],
     pace: bool,
 ) -> std::io::Result<()> {
-    let start = Instant::now();
-    let t0 = run.first().map_or(0.0, |r| r.time_s);
-    let wait = |r: &FrameResult| {
-        if pace {
-            let due = Duration::from_secs_f64((r.time_s - t0).max(0.0));
-            if let Some(d) = due.checked_sub(start.elapsed()) {
-                std::thread::sleep(d);
+    // Each frame through `put`, at its flight time after the first when pacing.
+    let paced = |put: &mut dyn FnMut(&[u8]) -> std::io::Result<()>| -> std::io::Result<()> {
+        let start = Instant::now();
+        let t0 = run.first().map_or(0.0, |r| r.time_s);
+        for (r, f) in run.iter().zip(frames) {
+            if pace {
+                let due = Duration::from_secs_f64((r.time_s - t0).max(0.0));
+                if let Some(d) = due.checked_sub(start.elapsed()) {
+                    std::thread::sleep(d);
+                }
             }
+            put(f)?;
         }
+        Ok(())
     };
     match endpoint {
         Endpoint::Udp(addr) => {
             let socket = UdpSocket::bind("0.0.0.0:0")?;
             socket.connect(addr)?;
-            for (r, f) in run.iter().zip(frames) {
-                wait(r);
-                socket.send(f)?;
-            }
+            paced(&mut |f| socket.send(f).map(drop))?;
         }
         Endpoint::Serial(path) => {
             let mut dev = std::fs::OpenOptions::new().write(true).open(path)?;
-            for (r, f) in run.iter().zip(frames) {
-                wait(r);
-                dev.write_all(f)?;
-            }
+            paced(&mut |f| dev.write_all(f))?;
             dev.flush()?;
         }
         Endpoint::File(path) => {
