@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 
 from .data import load_dataset
-from .evaluate import evaluate_dataset, load_checkpoint_model, torch_encoder
+from .evaluate import evaluate_dataset, headline, load_checkpoint_model, torch_encoder
 from .model import GapBaseline
 from .train import build_parser as build_train_parser
 from .train import resolve
@@ -103,8 +103,8 @@ def score(encoder, img_size: int, splits: list[tuple[str, Path, object]]) -> dic
     out = {}
     for name, root, dataset in splits:
         m = evaluate_dataset(encoder, dataset, img_size, root / ".ceusp-cache", progress=False)
-        out[name] = {"r1": 100 * m["recall"]["1"], "ap": 100 * m["ap"], "sdm1": 100 * (m["sdm"].get("1") or 0.0),
-                     "queries": m.get("queries"), "gallery": m.get("gallery")}
+        out[name] = {k: 100 * (v or 0.0) for k, v in headline(m).items()}
+        out[name].update(queries=m.get("queries"), gallery=m.get("gallery"))
     return out
 
 

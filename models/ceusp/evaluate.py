@@ -121,6 +121,11 @@ def evaluate_dataset(
     return metrics
 
 
+def headline(metrics: dict) -> dict:
+    """R@1, AP and SDM@1 (fractions) of ``evaluate_dataset``'s metrics: what tables report."""
+    return {"r1": metrics["recall"]["1"], "ap": metrics["ap"], "sdm1": metrics["sdm"].get("1")}
+
+
 def load_checkpoint_model(path: str | Path) -> CEUSP:
     """Rebuild a CEUSP model from a ``model.pt``/``last.pt`` written by ``ceusp.train``."""
     from .model import build_model

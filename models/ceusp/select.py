@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from .data import load_dataset
-from .evaluate import evaluate_dataset, load_checkpoint_model, torch_encoder
+from .evaluate import evaluate_dataset, headline, load_checkpoint_model, torch_encoder
 from .model import GapBaseline
 
 
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> dict:
         per = {}
         for root, dataset in splits:
             m = evaluate_dataset(encoder, dataset, img_size, root / ".ceusp-cache", progress=False)
-            per[str(root)] = {"r1": m["recall"]["1"], "ap": m["ap"], "sdm1": m["sdm"].get("1")}
+            per[str(root)] = headline(m)
         mean = lambda k: sum(v[k] for v in per.values() if v[k] is not None) / len(per)  # noqa: E731
         row = {"r1": mean("r1"), "ap": mean("ap"), "sdm1": mean("sdm1")}
         if len(per) > 1:
