@@ -10,4 +10,5 @@
 
 pub mod eval;
 pub mod fsio;
+pub mod imagery;
 pub mod mavlink_out;

@@ -458,6 +458,33 @@ pub fn plan_tile_grid(
     Ok(points)
 }
 
+/// The current-vintage orthophoto at geographic points, bilinear, 0–255 per channel: for
+/// imagery with a georeferencing of its own (GeoTIFF or XYZ fixtures); points off the
+/// world are mid grey.
+pub fn ortho_samples(dataset: &DatasetSpec, points: &[GeoPoint]) -> Vec<[f32; 3]> {
+    let geo = dataset.georef();
+    let world_xy: Vec<(f64, f64)> = points.iter().map(|&p| geo.to_world(p)).collect();
+    let Some(rect) = world_xy
+        .iter()
+        .fold(None, |r: Option<(f64, f64, f64, f64)>, &(x, y)| {
+            Some(r.map_or((x, y, x, y), |(a, b, c, d)| {
+                (a.min(x), b.min(y), c.max(x), d.max(y))
+            }))
+        })
+    else {
+        return Vec::new();
+    };
+    let world = World::generate(dataset.world_config());
+    let mut cache = TileCache::with_style(&world, dataset.ortho, &dataset.appearance());
+    let keys: BTreeSet<_> = cache.keys_for(Vintage::Current, rect).collect();
+    cache.retain_exactly(&keys);
+    let mosaic = cache.mosaic(Vintage::Current);
+    world_xy
+        .par_iter()
+        .map(|&(x, y)| mosaic.sample_world(x, y))
+        .collect()
+}
+
 /// Renders the tile grid into `out/tiles/PPPPPP_H.tif` and `out/tiles.csv`
 /// (`file,lat,lon,tile_id`, tile id = point × 3 + crop index): the layout
 /// `ceusp build-table --tiles DIR --coords CSV` reads. Returns the number of tiles.

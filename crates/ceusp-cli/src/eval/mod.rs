@@ -275,6 +275,20 @@ impl TableCodec {
     }
 }
 
+/// The table's creation time: `SOURCE_DATE_EPOCH` when set (reproducible builds: the
+/// same inputs give the same bytes), else now.
+fn created_unix_s() -> u64 {
+    std::env::var("SOURCE_DATE_EPOCH")
+        .ok()
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0)
+        })
+}
+
 /// Writes a flash table of `items` with their `descriptors` (same order).
 pub fn build_table(
     items: &[Item],
@@ -291,10 +305,7 @@ pub fn build_table(
     }
     let mut meta = TableMeta::new(centre(items));
     meta.model_sha256 = model_sha256;
-    meta.created_unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    meta.created_unix_s = created_unix_s();
     let dim = descriptors[0].len();
     let mut builder = match codec {
         TableCodec::Int8 => TableBuilder::new(meta, dim),
