@@ -140,6 +140,32 @@ impl TableBuilder {
         Ok(self)
     }
 
+    /// Adds one tile already encoded by a table of the same codec (and projection): its
+    /// codes and scale are copied as they are, so merging shard tables re-encodes nothing.
+    pub fn push_encoded(&mut self, entry: EntryRef<'_>) -> Result<&mut Self, TableError> {
+        if entry.codes.len() != self.code_len {
+            return Err(TableError::DimensionMismatch {
+                expected: self.code_len,
+                found: entry.codes.len(),
+            });
+        }
+        if !crate::descriptor::scale_is_valid(entry.scale) {
+            return Err(TableError::Descriptor(
+                crate::descriptor::DescriptorError::BadScale,
+            ));
+        }
+        if !self.ids.insert(entry.tile_id) {
+            return Err(TableError::DuplicateTile(entry.tile_id));
+        }
+        self.rows.push(Row {
+            tile_id: entry.tile_id,
+            position: entry.position,
+            scale: entry.scale,
+            codes: entry.codes.to_vec(),
+        });
+        Ok(self)
+    }
+
     /// Tiles added so far.
     pub fn len(&self) -> usize {
         self.rows.len()
@@ -180,5 +206,67 @@ impl TableBuilder {
         )?;
         out.truncate(n);
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::table::{Gallery, TableView};
+
+    fn descriptors() -> Vec<Vec<f32>> {
+        (0..24)
+            .map(|i| {
+                (0..16)
+                    .map(|d| ((i * 5 + d * 3) % 13) as f32 - 6.0)
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// A table rebuilt from another's entries, in the same order, is the same bytes.
+    #[test]
+    fn encoded_entries_rebuild_the_same_table() {
+        let origin = GeoPoint::from_degrees(30.0, 120.0).unwrap();
+        let d = descriptors();
+        for pca in [None, Some(PcaParams::fit(&d, 4).unwrap())] {
+            let mut a = match &pca {
+                None => TableBuilder::new(TableMeta::new(origin), 16),
+                Some(p) => TableBuilder::with_pca(TableMeta::new(origin), p.clone()),
+            };
+            for (i, v) in d.iter().enumerate() {
+                a.push(i as u32 * 3, origin, v).unwrap();
+            }
+            let image = a.build().unwrap();
+            let view = TableView::parse(&image).unwrap();
+            let mut b = match &pca {
+                None => TableBuilder::new(TableMeta::new(origin), 16),
+                Some(p) => TableBuilder::with_pca(TableMeta::new(origin), p.clone()),
+            };
+            for e in view.iter() {
+                b.push_encoded(e).unwrap();
+            }
+            assert_eq!(b.build().unwrap(), image);
+            let e = view.entry(0).unwrap();
+            assert_eq!(b.push_encoded(e).err(), Some(TableError::DuplicateTile(0)));
+            let bad = EntryRef {
+                tile_id: 1,
+                scale: f32::NAN,
+                ..e
+            };
+            assert!(matches!(
+                b.push_encoded(bad),
+                Err(TableError::Descriptor(_))
+            ));
+            let short = EntryRef {
+                tile_id: 1,
+                codes: &e.codes[1..],
+                ..e
+            };
+            assert!(matches!(
+                b.push_encoded(short),
+                Err(TableError::DimensionMismatch { .. })
+            ));
+        }
     }
 }

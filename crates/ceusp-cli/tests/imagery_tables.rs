@@ -669,3 +669,136 @@ fn bad_imagery_gets_typed_errors_and_the_old_table_stays() {
         assert_eq!(std::fs::read(&out).unwrap(), b"the old table", "{args:?}");
     }
 }
+
+/// Issue #17 part 2: `plan` → `build-table --shard I/N` × N → `merge-tables` equals a
+/// single build over the manifest, byte for byte; each shard fits the budget.
+#[test]
+fn region_shards_merge_into_the_single_build() {
+    use ceusp_cli::imagery::{merge_tables, plan_region, plan_table, Region, RegionSpec};
+    use ceusp_edge::table::{format, Gallery, PcaParams, TableBuilder, TableMeta, TableView};
+
+    std::env::set_var("SOURCE_DATE_EPOCH", "1700000000");
+    let f = fixtures();
+    let dir = f.dir.join("region");
+    let _ = std::fs::remove_dir_all(&dir);
+    let codec = TableCodec::parse("pcaw16").unwrap();
+    let dim = encoder().contract().descriptor_dim;
+    let params = format::params_len(ceusp_edge::table::Codec::PcaInt8, dim, 16).unwrap();
+    // Room for exactly 2 × 2 grid steps a shard.
+    let budget = format::image_len(params, format::entry_stride(16), 4).unwrap();
+    let spec = RegionSpec {
+        area: area(),
+        spacing_m: 60.0,
+        tile_m: TILE_M,
+        codec,
+        flash_budget_bytes: budget,
+    };
+    let mut src = open(&f.utm.1);
+    let m = plan_region(
+        src.as_mut(),
+        encoder(),
+        model_sha(),
+        &spec,
+        &dir,
+        &|_, _| {},
+    )
+    .unwrap();
+    // 5 × 5 points (−120…120 m) in cells of 2 steps: 3 × 3 shards of 4, 2 or 1 crops.
+    assert_eq!((m.cell_steps, m.shards.len()), (2, 9));
+    assert_eq!(m.shards.iter().map(|s| s.tiles).sum::<usize>(), 25);
+    assert_eq!(m.projection.as_ref().unwrap().sample_tiles, 25);
+    let region = Region::load(&dir.join("manifest.json")).unwrap();
+    let table_spec = |name: &str| ImageryTableSpec {
+        checkpoint: dir.join(format!("{name}.ckpt")),
+        codec,
+        ..table_spec(&dir, name, false)
+    };
+    let n = m.shards.len();
+    let mut shards = Vec::new();
+    for i in 0..n {
+        let plan = region
+            .plan(src.as_ref(), model_sha(), Some((i, n)))
+            .unwrap();
+        let (image, _) = plan_table(
+            src.as_mut(),
+            encoder(),
+            model_sha(),
+            &plan,
+            &table_spec(&format!("s{i}")),
+            region.projection.as_ref(),
+            &|_, _| {},
+        )
+        .unwrap();
+        assert!(
+            image.len() <= budget && image.len() == m.shards[i].max_image_bytes,
+            "shard {i}: {} B",
+            image.len()
+        );
+        shards.push((PathBuf::from(format!("shard{i}.bin")), image));
+    }
+    let plan = region.plan(src.as_ref(), model_sha(), None).unwrap();
+    let (single, _) = plan_table(
+        src.as_mut(),
+        encoder(),
+        model_sha(),
+        &plan,
+        &table_spec("all"),
+        region.projection.as_ref(),
+        &|_, _| {},
+    )
+    .unwrap();
+    let merged = merge_tables(&shards).unwrap();
+    assert!(
+        merged == single,
+        "merged shards differ from the single build"
+    );
+    shards.reverse();
+    assert!(
+        merge_tables(&shards).unwrap() == single,
+        "merge depends on the order"
+    );
+
+    // Refusals: a table of another model, a shard given twice, a wrong shard count,
+    // another model's region, a manifest edited after planning, a budget below one tile.
+    let view = TableView::parse(&shards[0].1).unwrap();
+    let mut meta = TableMeta::new(view.meta().reference);
+    meta.model_sha256 = [7; 32];
+    let p = PcaParams::from_bytes(view.codec_params(), dim, 16).unwrap();
+    let mut other = TableBuilder::with_pca(meta, p);
+    for e in view.iter() {
+        other.push_encoded(e).unwrap();
+    }
+    let foreign = (PathBuf::from("other-model.bin"), other.build().unwrap());
+    let err = merge_tables(&[shards[1].clone(), foreign]).unwrap_err();
+    assert!(matches!(err, ImageryError::ModelMismatch { .. }), "{err}");
+    let err = merge_tables(&[shards[0].clone(), shards[0].clone()]).unwrap_err();
+    assert!(matches!(err, ImageryError::MergeMismatch { .. }), "{err}");
+    let err = region
+        .plan(src.as_ref(), model_sha(), Some((0, n + 1)))
+        .unwrap_err();
+    assert!(matches!(err, ImageryError::BadManifest { .. }), "{err}");
+    let err = region
+        .plan(src.as_ref(), [1; 32], Some((0, n)))
+        .unwrap_err();
+    assert!(matches!(err, ImageryError::ModelMismatch { .. }), "{err}");
+    let mut edited = region.clone();
+    edited.manifest.spacing_m = 59.0;
+    let err = edited
+        .plan(src.as_ref(), model_sha(), Some((0, n)))
+        .unwrap_err();
+    assert!(matches!(err, ImageryError::BadManifest { .. }), "{err}");
+    let tight = RegionSpec {
+        flash_budget_bytes: params,
+        ..spec
+    };
+    let err = plan_region(
+        src.as_mut(),
+        encoder(),
+        model_sha(),
+        &tight,
+        &dir.join("tight"),
+        &|_, _| {},
+    )
+    .unwrap_err();
+    assert!(matches!(err, ImageryError::ShardOverBudget { .. }), "{err}");
+}

@@ -10,6 +10,7 @@ pub mod fly;
 pub mod locate;
 pub mod progress;
 pub mod rectify;
+pub mod region;
 pub mod report;
 pub mod sim;
 pub mod table;
@@ -32,8 +33,12 @@ pub struct Cli {
 pub enum Command {
     /// The whole path on a small sim area with the bundled int8 model: table, fixes, scores.
     Demo(demo::DemoArgs),
-    /// Encode a satellite gallery and write the flash table.
+    /// Encode a satellite gallery (tiles, a GeoTIFF, XYZ tiles) and write the flash table.
     BuildTable(table::BuildTableArgs),
+    /// Split an area into shards within a flash budget (manifest + shared projection).
+    Plan(region::PlanArgs),
+    /// Join shard tables of one region into one table.
+    MergeTables(region::MergeArgs),
     /// Localize drone frames against a table.
     Locate(locate::LocateArgs),
     /// A copy of a posed dataset with its frames rectified (the warp `--pose` applies).
@@ -59,6 +64,8 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Demo(a) => demo::run(a),
         Command::BuildTable(a) => table::run(a),
+        Command::Plan(a) => region::run_plan(a),
+        Command::MergeTables(a) => region::run_merge(a),
         Command::Locate(a) => locate::run(a),
         Command::Rectify(a) => rectify::run(a),
         Command::Adapt(a) => adapt::run(a),

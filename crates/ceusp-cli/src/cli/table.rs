@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 use ceusp_cli::eval::{self, Split, TableCodec};
 use ceusp_cli::fsio;
-use ceusp_cli::imagery::{imagery_table, Area, GeoTiff, Imagery, ImageryTableSpec, XyzTiles};
+use ceusp_cli::imagery::{
+    imagery_table, plan_table, Area, GeoTiff, Imagery, ImageryError, ImageryTableSpec, Region,
+    XyzTiles,
+};
 use ceusp_edge::table::{Gallery, TableView};
 use clap::Args;
 
@@ -21,7 +24,7 @@ pub struct BuildTableArgs {
     /// DenseUAV-layout dataset: its `test/gallery_satellite` becomes the table
     /// (tile id = location × 8 + view, view 0–5 = H80, H80_old, H90, H90_old, H100, H100_old).
     #[arg(long, conflicts_with_all = ["tiles", "coords", "geotiff", "xyz"],
-          required_unless_present_any = ["tiles", "geotiff", "xyz"])]
+          required_unless_present_any = ["tiles", "geotiff", "xyz", "manifest"])]
     pub dataset: Option<PathBuf>,
     /// A folder of tile images (any layout, e.g. University-1652's `test/gallery_satellite`) …
     #[arg(long, requires = "coords", conflicts_with_all = ["geotiff", "xyz"])]
@@ -39,27 +42,20 @@ pub struct BuildTableArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
-    /// A georeferenced orthomosaic (GeoTIFF; 8-bit grey, RGB or RGBA, any EPSG CRS proj4rs
-    /// projects, north-up): cut into crops on a ground grid.
-    #[arg(long, conflicts_with = "xyz")]
-    pub geotiff: Option<PathBuf>,
-    /// A folder of slippy-map tiles `Z/X/Y.{png,jpg}` (Web Mercator, XYZ row order) …
-    #[arg(long, requires = "zoom")]
-    pub xyz: Option<PathBuf>,
-    /// … at this zoom level.
+    /// GeoTIFF or XYZ imagery instead of tiles.
+    #[command(flatten)]
+    pub imagery: ImageryArgs,
+    /// The ground grid over the imagery.
+    #[command(flatten)]
+    pub grid: GridArgs,
+    /// A region planned by `ceusp plan` (its area, grid, codec and shared projection;
+    /// `--area`, `--spacing-m`, `--tile-m` and `--codec` are the manifest's) …
     #[arg(long)]
-    pub zoom: Option<u8>,
-    /// GeoTIFF/XYZ: grid step between crop centres, metres.
-    #[arg(long, default_value_t = 25.0)]
-    pub spacing_m: f64,
-    /// GeoTIFF/XYZ: ground side of each crop, metres (default: the bundled model's
-    /// training footprint, the sim's H90 satellite crop).
-    #[arg(long)]
-    pub tile_m: Option<f64>,
-    /// GeoTIFF/XYZ: the part to tile, `lon_min,lat_min,lon_max,lat_max` or a GeoJSON
-    /// (Multi)Polygon file (default: the whole imagery; for XYZ, the tiles present).
-    #[arg(long)]
-    pub area: Option<String>,
+    pub manifest: Option<PathBuf>,
+    /// … and one of its shards, `I/N` (0-based; N = the manifest's shard count).
+    /// Without it, the whole region.
+    #[arg(long, requires = "manifest", value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
     /// XYZ: a crop that needs a missing tile is an error (default: skipped and counted).
     #[arg(long)]
     pub strict: bool,
@@ -72,6 +68,67 @@ pub struct BuildTableArgs {
     pub checkpoint: Option<PathBuf>,
 }
 
+/// `--geotiff F` or `--xyz DIR --zoom Z`.
+#[derive(Debug, Args)]
+pub struct ImageryArgs {
+    /// A georeferenced orthomosaic (GeoTIFF; 8-bit grey, RGB or RGBA, strips or tiles,
+    /// north-up, any EPSG CRS proj4rs projects): cut into crops on a ground grid.
+    #[arg(long, conflicts_with = "xyz")]
+    pub geotiff: Option<PathBuf>,
+    /// A folder of slippy-map tiles `Z/X/Y.{png,jpg}` (Web Mercator, XYZ row order) …
+    #[arg(long, requires = "zoom")]
+    pub xyz: Option<PathBuf>,
+    /// … at this zoom level.
+    #[arg(long)]
+    pub zoom: Option<u8>,
+}
+
+impl ImageryArgs {
+    /// Whether imagery was given.
+    pub fn given(&self) -> bool {
+        self.geotiff.is_some() || self.xyz.is_some()
+    }
+
+    /// Opens it.
+    pub fn open(&self) -> Result<Box<dyn Imagery>, Box<dyn std::error::Error>> {
+        Ok(match (&self.geotiff, &self.xyz, self.zoom) {
+            (Some(path), None, _) => Box::new(GeoTiff::open(path)?),
+            (None, Some(dir), Some(z)) => Box::new(XyzTiles::open(dir, z)?),
+            _ => return Err("give --geotiff FILE, or --xyz DIR with --zoom Z".into()),
+        })
+    }
+}
+
+/// `--spacing-m`, `--tile-m`, `--area`.
+#[derive(Debug, Args)]
+pub struct GridArgs {
+    /// GeoTIFF/XYZ: grid step between crop centres, metres.
+    #[arg(long, default_value_t = 25.0)]
+    pub spacing_m: f64,
+    /// GeoTIFF/XYZ: ground side of each crop, metres (default: the bundled model's
+    /// training footprint, the sim's H90 satellite crop).
+    #[arg(long)]
+    pub tile_m: Option<f64>,
+    /// GeoTIFF/XYZ: the part to tile, `lon_min,lat_min,lon_max,lat_max` or a GeoJSON
+    /// (Multi)Polygon file (default: the whole imagery; for XYZ, the tiles present).
+    #[arg(long)]
+    pub area: Option<String>,
+}
+
+/// `I/N` → `(I, N)`.
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("--shard {s:?}: expected I/N with 0 <= I < N, e.g. 3/12");
+    let (i, n) = s.split_once('/').ok_or_else(bad)?;
+    let (i, n): (usize, usize) = (
+        i.trim().parse().map_err(|_| bad())?,
+        n.trim().parse().map_err(|_| bad())?,
+    );
+    if i >= n {
+        return Err(bad());
+    }
+    Ok((i, n))
+}
+
 /// The default `--tile-m`: the sim's H90 satellite crop, which the bundled model trained on.
 pub fn default_tile_m() -> f64 {
     let spec = ceusp_sim::DatasetSpec::preset(ceusp_sim::Preset::Default, 0);
@@ -80,8 +137,13 @@ pub fn default_tile_m() -> f64 {
 
 /// Runs `ceusp build-table`.
 pub fn run(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
-    if args.geotiff.is_some() || args.xyz.is_some() {
+    if args.imagery.given() {
         return run_imagery(args);
+    }
+    if args.manifest.is_some() {
+        return Err(
+            "--manifest needs the region's imagery: --geotiff FILE or --xyz DIR --zoom Z".into(),
+        );
     }
     let items = match (&args.dataset, &args.tiles, &args.coords) {
         (Some(d), _, _) => Split::denseuav(d)?.gallery,
@@ -137,30 +199,33 @@ pub fn run(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
     write_and_report(&args, &image, sha)
 }
 
-/// `--geotiff` / `--xyz`: plan the grid, cut and encode the crops (resumable), write the
-/// table; the checkpoint goes once the table is on disk.
-fn run_imagery(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let mut source: Box<dyn Imagery> = match (&args.geotiff, &args.xyz, args.zoom) {
-        (Some(path), None, _) => Box::new(GeoTiff::open(path)?),
-        (None, Some(dir), Some(z)) => Box::new(XyzTiles::open(dir, z)?),
-        _ => return Err("give --geotiff FILE, or --xyz DIR with --zoom Z".into()),
-    };
+/// `--geotiff` / `--xyz`: plan the grid (or take a region's shard), cut and encode the
+/// crops (resumable), write the table; the checkpoint goes once the table is on disk.
+fn run_imagery(mut args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let mut source = args.imagery.open()?;
     let checkpoint = args.checkpoint.clone().unwrap_or_else(|| {
         let mut p = args.out.clone().into_os_string();
         p.push(".ckpt");
         PathBuf::from(p)
     });
-    let inputs = [Some(&args.model), args.geotiff.as_ref()]
-        .into_iter()
-        .flatten()
-        .map(PathBuf::as_path);
+    let inputs = [
+        Some(&args.model),
+        args.imagery.geotiff.as_ref(),
+        args.manifest.as_ref(),
+    ]
+    .into_iter()
+    .flatten()
+    .map(PathBuf::as_path);
     fsio::refuse_output_over_inputs(&args.out, inputs)?;
     fsio::check_output(&args.out)?;
-    let area = args.area.as_deref().map(Area::parse).transpose()?;
+    let region = args.manifest.as_deref().map(Region::load).transpose()?;
+    if let Some(r) = &region {
+        args.codec = r.codec;
+    }
     let spec = ImageryTableSpec {
-        spacing_m: args.spacing_m,
-        tile_m: args.tile_m.unwrap_or_else(default_tile_m),
-        area,
+        spacing_m: args.grid.spacing_m,
+        tile_m: args.grid.tile_m.unwrap_or_else(default_tile_m),
+        area: args.grid.area.as_deref().map(Area::parse).transpose()?,
         codec: args.codec,
         checkpoint: checkpoint.clone(),
         save_crops: args.save_crops.clone(),
@@ -169,14 +234,39 @@ fn run_imagery(args: BuildTableArgs) -> Result<(), Box<dyn std::error::Error>> {
     let encoder = open_encoder(&args.model, args.size)?;
     let sha = sha256_file(&args.model)?;
     let pb = std::sync::OnceLock::new();
-    let (image, plan, outcome) = imagery_table(source.as_mut(), &encoder, sha, &spec, &|k, n| {
-        pb.get_or_init(|| bar(n, "crops")).set_position(k as u64);
-    })?;
+    let progress = |k: usize, n: usize| pb.get_or_init(|| bar(n, "crops")).set_position(k as u64);
+    let (image, plan, outcome) = match &region {
+        Some(r) => {
+            let plan = r.plan(source.as_ref(), sha, args.shard)?;
+            let (image, outcome) = plan_table(
+                source.as_mut(),
+                &encoder,
+                sha,
+                &plan,
+                &spec,
+                r.projection.as_ref(),
+                &progress,
+            )?;
+            if let Some((i, n)) = args.shard {
+                let budget = r.manifest.flash_budget_bytes;
+                if image.len() > budget {
+                    return Err(ImageryError::ShardOverBudget {
+                        budget,
+                        needed: image.len(),
+                    }
+                    .into());
+                }
+                println!("shard {i}/{n} of {}", r.path.display());
+            }
+            (image, plan, outcome)
+        }
+        None => imagery_table(source.as_mut(), &encoder, sha, &spec, &progress)?,
+    };
     if let Some(pb) = pb.get() {
         pb.finish();
     }
     println!(
-        "{}: {} grid points in the area ({} m apart, {:.1} m crops), {} inside the imagery; \
+        "{}: {} grid points in the area ({} m apart, {:.1} m crops), {} to cut; \
          {} encoded ({} from the checkpoint), skipped: {} without imagery, {} with missing tiles, {} flat",
         source.describe(),
         plan.in_area,
@@ -216,4 +306,18 @@ fn write_and_report(
         &hex(&sha)[..16]
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_shard;
+
+    #[test]
+    fn shards_are_i_of_n() {
+        assert_eq!(parse_shard("3/12"), Ok((3, 12)));
+        assert_eq!(parse_shard("0/1"), Ok((0, 1)));
+        for bad in ["12/12", "3", "a/b", "-1/3", "3/0"] {
+            assert!(parse_shard(bad).is_err(), "{bad}");
+        }
+    }
 }

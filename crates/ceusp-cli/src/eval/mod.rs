@@ -29,7 +29,7 @@ use std::path::PathBuf;
 use rayon::prelude::*;
 
 pub use shift::{PadKind, Shift, SHIFT_PX};
-pub use split::{centre, Item, Split};
+pub use split::{centre, centre_of, Item, Split};
 
 use ceusp_edge::descriptor::{dot_i8, quantize_into};
 use ceusp_edge::geo::haversine_m;
@@ -277,7 +277,7 @@ impl TableCodec {
 
 /// The table's creation time: `SOURCE_DATE_EPOCH` when set (reproducible builds: the
 /// same inputs give the same bytes), else now.
-fn created_unix_s() -> u64 {
+pub fn created_unix_s() -> u64 {
     std::env::var("SOURCE_DATE_EPOCH")
         .ok()
         .and_then(|v| v.trim().parse().ok())
@@ -289,12 +289,43 @@ fn created_unix_s() -> u64 {
         })
 }
 
-/// Writes a flash table of `items` with their `descriptors` (same order).
+/// Writes a flash table of `items` with their `descriptors` (same order); a PCA codec's
+/// projection is fitted on these descriptors.
 pub fn build_table(
     items: &[Item],
     descriptors: &[Vec<f32>],
     codec: TableCodec,
     model_sha256: [u8; 32],
+) -> Result<Vec<u8>, EvalError> {
+    let projection = fit_projection(descriptors, codec)?;
+    build_table_with(items, descriptors, codec, model_sha256, projection.as_ref())
+}
+
+/// The projection a PCA codec learns from `descriptors` (`None` for int8): PCA, then
+/// square-root whitening for `pcawN`.
+pub fn fit_projection<S: AsRef<[f32]>>(
+    descriptors: &[S],
+    codec: TableCodec,
+) -> Result<Option<ceusp_edge::table::PcaParams>, EvalError> {
+    match codec {
+        TableCodec::Int8 => Ok(None),
+        TableCodec::Pca { dims, whiten } => {
+            let mut params = ceusp_edge::table::PcaParams::fit(descriptors, dims)?;
+            if whiten {
+                params = params.whitened(descriptors, WHITEN_POWER)?;
+            }
+            Ok(Some(params))
+        }
+    }
+}
+
+/// [`build_table`] with a projection fitted elsewhere (a region's, shared by its shards).
+pub fn build_table_with(
+    items: &[Item],
+    descriptors: &[Vec<f32>],
+    codec: TableCodec,
+    model_sha256: [u8; 32],
+    projection: Option<&ceusp_edge::table::PcaParams>,
 ) -> Result<Vec<u8>, EvalError> {
     if items.len() != descriptors.len() || items.is_empty() {
         return Err(EvalError::BadInput(format!(
@@ -307,15 +338,26 @@ pub fn build_table(
     meta.model_sha256 = model_sha256;
     meta.created_unix_s = created_unix_s();
     let dim = descriptors[0].len();
-    let mut builder = match codec {
-        TableCodec::Int8 => TableBuilder::new(meta, dim),
-        TableCodec::Pca { dims, whiten } => {
-            let samples: Vec<&[f32]> = descriptors.iter().map(Vec::as_slice).collect();
-            let mut params = ceusp_edge::table::PcaParams::fit(&samples, dims)?;
-            if whiten {
-                params = params.whitened(&samples, WHITEN_POWER)?;
-            }
-            TableBuilder::with_pca(meta, params)
+    let mut builder = match (codec, projection) {
+        (TableCodec::Int8, _) => TableBuilder::new(meta, dim),
+        (TableCodec::Pca { dims, .. }, Some(p))
+            if p.output_dim() == dims && p.input_dim() == dim =>
+        {
+            TableBuilder::with_pca(meta, p.clone())
+        }
+        (TableCodec::Pca { .. }, Some(p)) => {
+            return Err(EvalError::BadInput(format!(
+                "codec {} with a {}→{} projection",
+                codec.name(),
+                p.input_dim(),
+                p.output_dim()
+            )))
+        }
+        (TableCodec::Pca { .. }, None) => {
+            return Err(EvalError::BadInput(format!(
+                "codec {} needs a projection",
+                codec.name()
+            )))
         }
     };
     for (it, d) in items.iter().zip(descriptors) {

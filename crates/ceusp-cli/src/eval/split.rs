@@ -232,14 +232,21 @@ fn is_header_row(cols: &[&str]) -> bool {
 
 /// Centre of the bounding box of `items` (the default table reference).
 pub fn centre(items: &[Item]) -> GeoPoint {
+    centre_of(items.iter().map(|it| it.position))
+}
+
+/// Centre of the bounding box of `points`, at 1e-7° (the origin if there are none).
+pub fn centre_of(points: impl IntoIterator<Item = GeoPoint>) -> GeoPoint {
     let (mut lo_lat, mut hi_lat, mut lo_lon, mut hi_lon) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
-    for it in items {
-        lo_lat = lo_lat.min(it.position.lat_e7());
-        hi_lat = hi_lat.max(it.position.lat_e7());
-        lo_lon = lo_lon.min(it.position.lon_e7());
-        hi_lon = hi_lon.max(it.position.lon_e7());
+    let mut any = false;
+    for p in points {
+        any = true;
+        lo_lat = lo_lat.min(p.lat_e7());
+        hi_lat = hi_lat.max(p.lat_e7());
+        lo_lon = lo_lon.min(p.lon_e7());
+        hi_lon = hi_lon.max(p.lon_e7());
     }
-    if items.is_empty() {
+    if !any {
         return GeoPoint::default();
     }
     let mid = |a: i32, b: i32| ((a as i64 + b as i64) / 2) as i32;

@@ -84,6 +84,32 @@ pub enum ImageryError {
     Encoder(ceusp_encoder::EncoderError),
     /// The table could not be built from the descriptors.
     Table(crate::eval::EvalError),
+    /// Not even a one-tile table fits the flash budget.
+    ShardOverBudget {
+        /// The budget, bytes.
+        budget: usize,
+        /// A one-tile table's size, bytes.
+        needed: usize,
+    },
+    /// A region manifest is malformed, or does not match what it is used with.
+    BadManifest {
+        /// The manifest.
+        path: PathBuf,
+        /// Why.
+        why: String,
+    },
+    /// Tables or a region from another encoder model.
+    ModelMismatch {
+        /// Which.
+        what: String,
+    },
+    /// Shard tables that cannot be merged (codec, dimension, projection, shared tile ids).
+    MergeMismatch {
+        /// The table that differs.
+        path: PathBuf,
+        /// How.
+        what: String,
+    },
 }
 
 impl fmt::Display for ImageryError {
@@ -129,6 +155,15 @@ impl fmt::Display for ImageryError {
             ),
             ImageryError::Encoder(e) => write!(f, "encoder: {e}"),
             ImageryError::Table(e) => write!(f, "table: {e}"),
+            ImageryError::ShardOverBudget { budget, needed } => write!(
+                f,
+                "a shard over budget: a one-tile table needs {needed} B, the flash budget is {budget} B"
+            ),
+            ImageryError::BadManifest { path, why } => write!(f, "{}: {why}", path.display()),
+            ImageryError::ModelMismatch { what } => write!(f, "model mismatch: {what}"),
+            ImageryError::MergeMismatch { path, what } => {
+                write!(f, "{}: cannot merge: {what}", path.display())
+            }
         }
     }
 }
@@ -173,7 +208,11 @@ impl ceusp_edge::Error for ImageryError {
             | ImageryError::MissingTile { .. }
             | ImageryError::BadArea(_)
             | ImageryError::AreaOutsideImagery { .. }
-            | ImageryError::BadParameter(_) => K::InvalidInput,
+            | ImageryError::BadParameter(_)
+            | ImageryError::BadManifest { .. }
+            | ImageryError::MergeMismatch { .. } => K::InvalidInput,
+            ImageryError::ShardOverBudget { .. } => K::Capacity,
+            ImageryError::ModelMismatch { .. } => K::DimensionMismatch,
         }
     }
 }

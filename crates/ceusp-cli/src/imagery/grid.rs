@@ -192,6 +192,9 @@ pub struct PlannedTile {
     pub tile_id: u32,
     /// The crop's centre.
     pub centre: GeoPoint,
+    /// Its grid indices `(east, north)`: the centre is `spacing_m` times them from the
+    /// area's centre.
+    pub grid: (i64, i64),
 }
 
 /// The crops to cut.
@@ -205,6 +208,9 @@ pub struct GridPlan {
     pub spacing_m: f64,
     /// Ground side of each crop, metres.
     pub tile_m: f64,
+    /// Grid indices of the area's north-west corner point `(west-most east index,
+    /// north-most north index)`: where region cells are counted from.
+    pub north_west: (i64, i64),
 }
 
 /// Most grid points a plan may hold (a 100 km² area at 10 m spacing).
@@ -306,6 +312,7 @@ pub fn plan_grid(
                 tiles.push(PlannedTile {
                     tile_id: id as u32,
                     centre,
+                    grid: (i, j),
                 });
             }
         }
@@ -318,6 +325,7 @@ pub fn plan_grid(
         in_area,
         spacing_m,
         tile_m,
+        north_west: (i0, j1),
     })
 }
 

@@ -15,6 +15,7 @@ mod crs;
 mod error;
 mod geotiff;
 mod grid;
+mod region;
 mod source;
 mod table;
 mod xyz;
@@ -25,6 +26,9 @@ pub use crs::Crs;
 pub use error::ImageryError;
 pub use geotiff::{GeoTiff, GeoTiffTags};
 pub use grid::{plan_grid, Area, GridPlan, PlannedTile};
+pub use region::{
+    merge_tables, plan_region, ImageryId, Manifest, ProjectionRef, Region, RegionSpec, ShardCell,
+};
 pub use source::{Affine, Georef, Imagery, PixelRect, Window};
-pub use table::{imagery_table, ImageryTableSpec};
+pub use table::{imagery_table, plan_table, ImageryTableSpec};
 pub use xyz::XyzTiles;

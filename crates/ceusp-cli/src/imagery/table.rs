@@ -4,6 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use ceusp_edge::table::PcaParams;
 use ceusp_encoder::Encoder;
 
 use super::build::{build_descriptors, crop_file, Checkpoint, ImageryOutcome};
@@ -45,19 +46,35 @@ pub fn imagery_table(
         None => Area::of_imagery(src.georef())?,
     };
     let plan = plan_grid(src.georef(), &area, spec.spacing_m, spec.tile_m)?;
+    let (image, outcome) = plan_table(src, encoder, model_sha256, &plan, spec, None, progress)?;
+    Ok((image, plan, outcome))
+}
+
+/// The table of the crops of `plan` (a whole area, or one region shard): encoded with
+/// resume, then built with `projection` when given (a region's), else fitted here.
+/// `spec`'s codec, checkpoint, crops and strictness apply; its grid fields do not.
+pub fn plan_table(
+    src: &mut dyn Imagery,
+    encoder: &Encoder,
+    model_sha256: [u8; 32],
+    plan: &GridPlan,
+    spec: &ImageryTableSpec,
+    projection: Option<&PcaParams>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<(Vec<u8>, ImageryOutcome), ImageryError> {
     let contract = encoder.contract();
     let ckpt = Checkpoint::new(
         &spec.checkpoint,
         model_sha256,
         &src.describe(),
-        &plan,
+        plan,
         contract.size,
         contract.descriptor_dim,
     );
     let n = plan.tiles.len();
     let outcome = build_descriptors(
         src,
-        &plan,
+        plan,
         encoder,
         &ckpt,
         spec.save_crops.as_deref(),
@@ -71,8 +88,17 @@ pub fn imagery_table(
         )));
     }
     let items = items(&outcome, spec.save_crops.as_deref());
-    let image = eval::build_table(&items, &outcome.descriptors, spec.codec, model_sha256)
-        .map_err(ImageryError::Table)?;
+    let image = match projection {
+        Some(p) => eval::build_table_with(
+            &items,
+            &outcome.descriptors,
+            spec.codec,
+            model_sha256,
+            Some(p),
+        ),
+        None => eval::build_table(&items, &outcome.descriptors, spec.codec, model_sha256),
+    }
+    .map_err(ImageryError::Table)?;
     if let Some(dir) = &spec.save_crops {
         let mut csv = String::from("file,lat,lon,tile_id\n");
         for it in &items {
@@ -89,7 +115,7 @@ pub fn imagery_table(
         crate::fsio::write_atomic(&path, csv.as_bytes())
             .map_err(|e| ImageryError::io(&path, std::io::Error::other(e.to_string())))?;
     }
-    Ok((image, plan, outcome))
+    Ok((image, outcome))
 }
 
 /// The table's items: one per encoded crop, at its centre.
