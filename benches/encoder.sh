@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Encoder speed, one series on the same inputs: tract (`ceusp bench-encoder`) and
-# onnxruntime (`python -m ceusp.bench`), f32 and int8, for the bundled edge model (160²)
+# onnxruntime (`python -m ceusp.bench`), f32 and int8, for the bundled edge model (EfficientNet-Lite0 + RCA, 224²)
 # and a ConvNeXt-T CEUSP at 256² (random weights, same export and int8 recipe), with
 # 1 thread and with all cores; tract both as we run it (our graph rewrites,
 # `ceusp_encoder::rewrite`) and stock (`--stock-tract`). Writes benches/ENCODER.md
@@ -25,7 +25,7 @@ fi
 import sys, numpy as np
 from PIL import Image
 rng = np.random.default_rng(0)
-for s in (160, 256):
+for s in (224, 256):
     y, x = np.mgrid[0:s, 0:s]
     img = np.stack([x * 255 / s, y * 255 / s, ((x + y) % 64) * 4], axis=2) + rng.normal(0, 20, (s, s, 3))
     Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).save(f"{sys.argv[1]}/bench_{s}.png")
@@ -33,7 +33,7 @@ PY
 all=$(nproc)
 results="$out/results.jsonl"
 : > "$results"
-for pair in "bundled 160 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp_edge_int8.onnx" \
+for pair in "bundled 224 models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp_edge_int8.onnx" \
             "convnext_t 256 $out/ceusp_convnext_t_256_f32.onnx $out/ceusp_convnext_t_256_int8.onnx"; do
   read -r name size f32 int8 <<<"$pair"
   for threads in 1 "$all"; do
@@ -59,7 +59,7 @@ for round in $(seq "$ROUNDS"); do
   for prec in f32 int8; do
     for variant in ours layout stock; do
       flag=""; [ "$variant" = stock ] && flag="--stock-tract"; [ "$variant" = layout ] && flag="--no-native-kernels"
-      "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
+      "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_224.png" \
         --runs "$RUNS" $flag | sed "s/^{/{\"round\":$round,\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/rounds.jsonl"
     done
   done
@@ -69,7 +69,7 @@ done
 for prec in f32 int8; do
   for variant in ours stock; do
     flag=""; [ "$variant" = stock ] && flag="--stock-tract"
-    "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_160.png" \
+    "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_224.png" \
       --runs 10 --profile $flag | sed "s/^{/{\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/profile.jsonl"
   done
 done
@@ -97,7 +97,7 @@ print("Milliseconds per image. *1 thread*: median latency of one image at a time
 print(f"| model | precision | tract, 1 thread | stock tract, 1 thread | onnxruntime, 1 thread "
       f"| tract, {cores} cores | stock tract, {cores} cores | onnxruntime, {cores} cores |")
 print("|---|---|---|---|---|---|---|---|")
-nets = [("bundled", "bundled edge model (convnext_atto, 160²)"), ("convnext_t", "ConvNeXt-T CEUSP, 256² (random weights)")]
+nets = [("bundled", "bundled edge model (EfficientNet-Lite0 + RCA, 224²)"), ("convnext_t", "ConvNeXt-T CEUSP, 256² (random weights)")]
 for net, label in nets:
     for prec in ("f32", "int8"):
         v = [get(net, prec, rt, t, var) for t in (1, cores)

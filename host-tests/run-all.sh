@@ -74,10 +74,14 @@ cargo run --release -q -p host-tests --bin firmware-fixture -- "$FW_OUT"
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo build --release --no-default-features --features rtt)
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table-corrupt.bin" cargo build --release)
 cp "$FW_ELF" "$FW_OUT/firmware-corrupt.elf"
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table-pcaw64.bin" cargo build --release)
+cp "$FW_ELF" "$FW_OUT/firmware-pcaw64.elf"
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo build --release)
 cp "$FW_ELF" "$FW_OUT/firmware.elf"
 export CEUSP_FIRMWARE_ELF="$FW_OUT/firmware.elf" CEUSP_FIRMWARE_ELF_CORRUPT="$FW_OUT/firmware-corrupt.elf"
 export CEUSP_TABLE="$FW_OUT/table.bin" CEUSP_FW_REPORT="$FW_OUT/report.json"
+export CEUSP_FIRMWARE_ELF_PCAW="$FW_OUT/firmware-pcaw64.elf" CEUSP_TABLE_PCAW="$FW_OUT/table-pcaw64.bin"
+export CEUSP_FW_REPORT_PCAW="$FW_OUT/report-pcaw64.json"
 
 step "tests: unit, doc and host-tests, incl. firmware vs host under QEMU (release: the property tests quantize 2560-d galleries)"
 cargo test --workspace --release
@@ -91,7 +95,7 @@ step "miri: the core's unit tests (undefined behaviour, pointer misuse; MIRI_KER
 bash host-tests/miri.sh
 
 step "firmware resources (compare with firmware-example/RESOURCES.md)"
-bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" | tee "$FW_OUT/RESOURCES.md"
+bash firmware-example/resources.sh "$CEUSP_FIRMWARE_ELF" "$CEUSP_FW_REPORT" "$CEUSP_FIRMWARE_ELF_PCAW" "$CEUSP_FW_REPORT_PCAW" | tee "$FW_OUT/RESOURCES.md"
 
 step "main job: ceusp demo (sim area -> table with the bundled int8 model -> fixes), and the quickstart example"
 cargo run --release -- demo --out "$CARGO_TARGET_DIR/ceusp-demo"   # the README's main-job command

@@ -13,11 +13,11 @@
 
 mod board;
 
-use ceusp_edge::descriptor::{Query, CEUSP_DIM};
+use ceusp_edge::descriptor::{dequantize_into, Query, CEUSP_DIM};
 use ceusp_edge::localize::{LocalizeError, Localizer};
 use ceusp_edge::protocol::{self, FixReport, FixStatus, FrameDecoder, Message, WireFix};
-use ceusp_edge::search::{top_k, GeoWindow, SearchError};
-use ceusp_edge::table::{Gallery, TableError, TableView};
+use ceusp_edge::search::{prepare_query, top_k, GeoWindow, SearchError};
+use ceusp_edge::table::{Codec, Gallery, TableError, TableView};
 use cortex_m_rt::entry;
 use defmt::{error, info, warn};
 use embedded_hal::delay::DelayNs;
@@ -40,6 +40,37 @@ const K: usize = 10;
 /// Receive buffer: one full 2560-d query frame with a window.
 const RX_LEN: usize = protocol::max_frame_len(protocol::max_query_packet_len(CEUSP_DIM));
 
+/// Most code bytes of a compact (PCA) table whose queries the board projects itself
+/// (pcaw64 … pcaw256); longer codes must arrive projected.
+const MAX_PROJECTED: usize = 256;
+
+/// A full descriptor's int8 code for a compact (PCA) table, projected here: decoded to
+/// floats, then through the table's projection, as `prepare_query` does on the companion.
+fn project_on_board<'b>(
+    table: &TableView<'_>,
+    query: &Query<'_>,
+    codes: &'b mut [i8; MAX_PROJECTED],
+) -> Result<Query<'b>, SearchError> {
+    let mut descriptor = [0.0f32; CEUSP_DIM];
+    let descriptor =
+        descriptor
+            .get_mut(..query.codes().len())
+            .ok_or(SearchError::DescriptorMismatch {
+                expected: CEUSP_DIM,
+                found: query.codes().len(),
+            })?;
+    dequantize_into(query.codes(), query.scale(), descriptor).map_err(SearchError::Descriptor)?;
+    let mut work = [0.0f32; MAX_PROJECTED];
+    let found = MAX_PROJECTED;
+    let codes = codes
+        .get_mut(..table.code_len())
+        .ok_or(SearchError::WorkTooSmall {
+            needed: table.code_len(),
+            found,
+        })?;
+    prepare_query(table, descriptor, &mut work, codes)
+}
+
 /// What to do after a frame, decided while the frame still borrows the decoder.
 enum Action {
     Reply(u16, FixReport),
@@ -57,6 +88,20 @@ fn answer(
     let Ok(table) = table else {
         return none(FixStatus::NoTable);
     };
+    let mut projected = [0i8; MAX_PROJECTED];
+    let on_board;
+    let query =
+        if table.meta().codec == Codec::PcaInt8 && query.codes().len() == table.descriptor_dim() {
+            match project_on_board(table, query, &mut projected) {
+                Ok(q) => {
+                    on_board = q;
+                    &on_board
+                }
+                Err(_) => return none(FixStatus::BadQuery),
+            }
+        } else {
+            query
+        };
     match top_k::<_, K>(table, query, window) {
         Err(SearchError::DimensionMismatch { .. }) => none(FixStatus::DimensionMismatch),
         Err(SearchError::BadWindow) => none(FixStatus::BadQuery),

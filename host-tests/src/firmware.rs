@@ -20,6 +20,9 @@ use crate::synth::Rng;
 pub const SEED: u64 = 0xF1_8877;
 /// Query frames in the session.
 pub const QUERIES: usize = 48;
+/// Points per side of the compact table's 25 m grid (`table-pcaw64.bin`: 100² = 10,000
+/// grid tiles beside the area's own, 6.25 km²).
+pub const COMPACT_GRID: usize = 100;
 /// Sim area of the fixture: training and test locations (6 tiles each in the gallery).
 pub const AREA_LOCATIONS: (usize, usize) = (10, 30);
 

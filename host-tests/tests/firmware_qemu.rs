@@ -5,7 +5,8 @@
 //! firmware built with a corrupt table must refuse to localize.
 //!
 //! Needs the firmware ELFs (built by host-tests/run-all.sh): `CEUSP_FIRMWARE_ELF`
-//! (good table), `CEUSP_FIRMWARE_ELF_CORRUPT`, and `CEUSP_TABLE` (the table file).
+//! (good table), `CEUSP_FIRMWARE_ELF_CORRUPT`, and `CEUSP_TABLE` (the table file); for the
+//! compact table, `CEUSP_FIRMWARE_ELF_PCAW` and `CEUSP_TABLE_PCAW`.
 //! Without them the test says so and passes only outside CI.
 
 use std::io::{Read, Write};
@@ -14,10 +15,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ceusp_edge::descriptor::Query;
+use ceusp_edge::descriptor::{dequantize_into, Query};
 use ceusp_edge::localize::Localizer;
 use ceusp_edge::protocol::{self, FixReport, FixStatus, FrameDecoder, Message, WireFix};
-use ceusp_edge::search::{top_k, SearchError, TopK};
+use ceusp_edge::search::{top_k, QueryBuf, SearchError, TopK};
 use ceusp_edge::table::TableView;
 use host_tests::firmware::{read_queries, session, RecordedQuery, SessionFrame};
 
@@ -377,5 +378,183 @@ fn firmware_with_corrupt_table_refuses_to_localize() {
             text.contains("table rejected") && text.contains("CrcMismatch"),
             "{text}"
         );
+    }
+}
+
+fn pcaw_inputs() -> Option<(PathBuf, PathBuf)> {
+    match (
+        env_path("CEUSP_FIRMWARE_ELF_PCAW"),
+        env_path("CEUSP_TABLE_PCAW"),
+    ) {
+        (Some(a), Some(b)) => Some((a, b)),
+        _ => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "CI must provide the compact-table firmware (host-tests/run-all.sh builds it)"
+            );
+            eprintln!("compact-table firmware not built: run host-tests/run-all.sh; skipping");
+            None
+        }
+    }
+}
+
+/// A full descriptor's int8 code projected onto a compact table on the host: decoded to
+/// floats, then `prepare_query` (the companion's path, and what the board does itself).
+fn host_project(table: &TableView<'_>, codes: &[i8], scale: f32) -> (Vec<i8>, f32) {
+    let mut d = vec![0.0f32; codes.len()];
+    dequantize_into(codes, scale, &mut d).unwrap();
+    let q = QueryBuf::prepare(table, &d).unwrap();
+    (q.codes().to_vec(), q.scale())
+}
+
+/// Instructions of the queries `seqs` (full-table, answered with a fix), from the log.
+fn query_costs(log: &str, seqs: &[u16]) -> Vec<u64> {
+    log.lines()
+        .filter_map(|line| {
+            let rest = line.split("query ").nth(1)?;
+            let seq: u16 = rest.split(':').next()?.parse().ok()?;
+            if !(seqs.contains(&seq) && line.contains("score")) {
+                return None;
+            }
+            let head = &line[..line.find(" instructions")?];
+            head.rsplit(' ').find(|w| !w.is_empty())?.parse().ok()
+        })
+        .collect()
+}
+
+/// Issue #17: the firmware searches a compact (pcaw64) table of 10,240 tiles, 6.25 km²,
+/// with queries projected on the board (a full 2560-d code arrives) and on the companion
+/// (64-byte codes arrive); every fix equals the host's bit for bit, and both paths give
+/// the same fix for the same frame.
+#[test]
+fn firmware_searches_a_compact_10k_tile_table_bit_for_bit() {
+    use ceusp_edge::table::{Codec, Gallery};
+    let Some((elf, table_path)) = pcaw_inputs() else {
+        return;
+    };
+    let image = std::fs::read(&table_path).unwrap();
+    let table = TableView::parse(&image).unwrap();
+    assert!(table.len() >= 10_000, "{} tiles", table.len());
+    assert_eq!((table.meta().codec, table.code_len()), (Codec::PcaInt8, 64));
+    let queries = recorded(&table_path);
+    let reference = table.meta().reference;
+    let log = std::env::temp_dir().join("ceusp-fw-pcaw.defmt");
+    let mut qemu = Qemu::boot(&elf, &log);
+    let mut on_board = std::collections::BTreeMap::new();
+    let mut statuses = std::collections::BTreeMap::new();
+    for f in session(&queries, reference) {
+        match f {
+            SessionFrame::Malformed { frame, .. } => qemu.send(&frame),
+            SessionFrame::Query {
+                seq,
+                codes,
+                scale,
+                window,
+                frame,
+            } => {
+                qemu.send(&frame);
+                let Message::Fix { seq: got, report } = qemu.receive() else {
+                    panic!("expected a fix")
+                };
+                assert_eq!(got, seq);
+                let want = if codes.len() == table.descriptor_dim() {
+                    let (c, s) = host_project(&table, &codes, scale);
+                    host_answer(&table, &c, s, window.as_ref())
+                } else {
+                    host_answer(&table, &codes, scale, window.as_ref())
+                };
+                assert!(
+                    same_bits(&report, &want),
+                    "query {seq}: firmware {report:?} != host {want:?}"
+                );
+                *statuses.entry(format!("{:?}", report.status)).or_insert(0) += 1;
+                if window.is_none() && report.status == FixStatus::Ok {
+                    on_board.insert(seq, report);
+                }
+            }
+        }
+    }
+    // The same frames projected on the companion: 64-byte queries.
+    let mut scratch = vec![0u8; protocol::max_query_packet_len(64)];
+    let mut buf = vec![0u8; protocol::max_frame_len(scratch.len())];
+    let mut pre_seqs = Vec::new();
+    for (&seq, board_report) in on_board.iter().take(16) {
+        let q = &queries[seq as usize % queries.len()];
+        let (c, s) = host_project(&table, q.code.codes(), q.code.scale());
+        let pre = 1000 + seq;
+        let n = protocol::encode_query(
+            pre,
+            &Query::new(&c, s).unwrap(),
+            None,
+            &mut scratch,
+            &mut buf,
+        )
+        .unwrap();
+        qemu.send(&buf[..n]);
+        let Message::Fix { seq: got, report } = qemu.receive() else {
+            panic!("expected a fix")
+        };
+        assert_eq!(got, pre);
+        assert!(
+            same_bits(&report, &host_answer(&table, &c, s, None)),
+            "query {pre}"
+        );
+        assert!(
+            same_bits(&report, board_report),
+            "query {seq}: projected on the board and on the companion differ"
+        );
+        pre_seqs.push(pre);
+    }
+    assert_eq!(qemu.reset(), 0);
+    assert!(
+        statuses.get("Ok").copied().unwrap_or(0) >= 30,
+        "{statuses:?}"
+    );
+    assert_eq!(statuses.get("DimensionMismatch"), Some(&1), "{statuses:?}");
+    assert!(pre_seqs.len() >= 10);
+
+    let text = decode_log(&elf, &log);
+    let board_seqs: Vec<u16> = on_board.keys().copied().collect();
+    let (board, pre) = (
+        query_costs(&text, &board_seqs),
+        query_costs(&text, &pre_seqs),
+    );
+    if board.is_empty() || pre.is_empty() {
+        println!("(no decoded defmt log: install defmt-print for the cost figures)");
+        return;
+    }
+    let mean = |v: &[u64]| v.iter().sum::<u64>() / v.len() as u64;
+    let stack = text
+        .lines()
+        .find(|l| l.contains("stack high-water"))
+        .and_then(|l| {
+            l[..l.find(" bytes")?]
+                .rsplit(' ')
+                .next()?
+                .parse::<u64>()
+                .ok()
+        })
+        .unwrap_or(0);
+    println!(
+        "compact table: {} tiles × 64 B; full-table query projected on the board {} instructions (mean of {}), \
+         projected on the companion {} (mean of {}); stack high-water {stack} bytes",
+        table.len(),
+        mean(&board),
+        board.len(),
+        mean(&pre),
+        pre.len()
+    );
+    if let Some(path) = std::env::var_os("CEUSP_FW_REPORT_PCAW") {
+        let json = format!(
+            "{{\"tiles\": {}, \"code_bytes\": 64, \"image_bytes\": {}, \"projected_on_board_mean\": {}, \
+             \"pre_projected_mean\": {}, \"pre_projected_min\": {}, \"pre_projected_max\": {}, \"stack_high_water_bytes\": {stack}}}\n",
+            table.len(),
+            image.len(),
+            mean(&board),
+            mean(&pre),
+            pre.iter().min().unwrap(),
+            pre.iter().max().unwrap()
+        );
+        std::fs::write(path, json).unwrap();
     }
 }

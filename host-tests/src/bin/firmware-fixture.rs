@@ -1,17 +1,20 @@
 //! Writes the firmware's fixture into OUT: `table.bin` (a sim area's satellite tiles
 //! encoded by the bundled int8 model, written as `ceusp build-table` writes it),
 //! `table-corrupt.bin` (one code bit flipped: the CRC check must catch it), and
-//! `queries.bin` (the area's drone frames as query codes, with their true positions).
+//! `queries.bin` (the area's drone frames as query codes, with their true positions), and
+//! `table-pcaw64.bin`: the compact table of a 6.25 km² region (below).
 //!
 //! `cargo run --release -p host-tests --bin firmware-fixture -- OUT [MODEL]`
 
 use std::path::{Path, PathBuf};
 
-use ceusp_cli::eval::{self, Split, TableCodec};
+use ceusp_cli::eval::{self, Item, Split, TableCodec};
 use ceusp_edge::descriptor::{QueryCode, CEUSP_DIM};
+use ceusp_edge::geo::{LocalFrame, LocalPoint};
 use ceusp_encoder::{Encoder, InputContract};
 use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
-use host_tests::firmware::{write_queries, RecordedQuery, AREA_LOCATIONS};
+use host_tests::firmware::{write_queries, RecordedQuery, AREA_LOCATIONS, COMPACT_GRID};
+use host_tests::synth::{unit, DescriptorField, Rng};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -50,6 +53,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
         .collect::<Result<Vec<_>, ceusp_edge::descriptor::DescriptorError>>()?;
     write_queries(&out.join("queries.bin"), &recorded)?;
+    let compact = compact_table(&split.gallery, &g, sha)?;
+    std::fs::write(out.join("table-pcaw64.bin"), &compact)?;
     println!(
         "wrote {} ({} tiles, {} bytes), table-corrupt.bin and queries.bin ({} frames) from {}",
         out.join("table.bin").display(),
@@ -59,6 +64,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         model.display()
     );
     Ok(())
+}
+
+/// The pcaw64 table of a region larger than the sim area: the area's encoded tiles, plus
+/// a 25 m grid of `COMPACT_GRID`² points (2.5 km × 2.5 km about the area's centre) whose
+/// descriptors are a smooth random field (`synth::DescriptorField`; no encoder run, and
+/// the same cost per entry as a real tile). The projection is fitted on the real tiles
+/// only, so the real queries keep their matches.
+fn compact_table(
+    gallery: &[Item],
+    descriptors: &[Vec<f32>],
+    sha: [u8; 32],
+) -> Result<Vec<u8>, Box<dyn std::error::Error>> {
+    let codec = TableCodec::parse("pcaw64")?;
+    let projection = eval::fit_projection(descriptors, codec)?;
+    let frame = LocalFrame::new(eval::centre(gallery));
+    let mut rng = Rng::from_state(host_tests::firmware::SEED ^ 0x5CA1E);
+    let field = DescriptorField::new(&mut rng, CEUSP_DIM, 80.0);
+    let (mut items, mut all) = (gallery.to_vec(), descriptors.to_vec());
+    let half = (COMPACT_GRID as f64 - 1.0) / 2.0;
+    for j in 0..COMPACT_GRID {
+        for i in 0..COMPACT_GRID {
+            let p = LocalPoint {
+                east_m: (i as f64 - half) * 25.0,
+                north_m: (j as f64 - half) * 25.0,
+            };
+            let k = j * COMPACT_GRID + i;
+            items.push(Item {
+                location: format!("grid{k}"),
+                tile_id: 1_000_000 + k as u32,
+                position: frame.to_geo(p),
+                path: PathBuf::new(),
+                height_m: None,
+            });
+            all.push(unit(field.at(p)));
+        }
+    }
+    Ok(eval::build_table_with(
+        &items,
+        &all,
+        codec,
+        sha,
+        projection.as_ref(),
+    )?)
 }
 
 /// SHA-256 of the model file, recorded in the table header.
