@@ -22,13 +22,16 @@ use tract_onnx::tract_core::internal::*;
 pub use kernel::Geometry;
 
 /// A stride-1, undilated, float depthwise convolution with constant weights and bias, on
-/// `N×C×H×W` (`channels_last == false`) or `N×H×W×C` maps.
+/// `N×C×H×W` (`channels_last == false`) or `N×H×W×C` maps, or the same without the batch
+/// axis (`batched == false`: tract drops it from single-image plans).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct NativeDepthwise {
     /// One image's geometry.
     pub geometry: Geometry,
     /// The layout of input and output.
     pub channels_last: bool,
+    /// Whether the maps have the leading batch axis.
+    pub batched: bool,
     /// `[kh·kw, C]`, tap-major.
     weights: Arc<Tensor>,
     /// `[C]`.
@@ -53,9 +56,18 @@ impl NativeDepthwise {
         Ok(NativeDepthwise {
             geometry,
             channels_last,
+            batched: true,
             weights: Arc::new(tensor1(&weights)),
             bias: Arc::new(tensor1(&bias)),
         })
+    }
+
+    /// The same op on maps without the batch axis.
+    pub fn unbatched(self) -> NativeDepthwise {
+        NativeDepthwise {
+            batched: false,
+            ..self
+        }
     }
 
     /// The per-image input and output shapes, without the batch axis.
@@ -75,7 +87,12 @@ impl Op for NativeDepthwise {
     }
 
     fn info(&self) -> TractResult<Vec<String>> {
-        let layout = if self.channels_last { "NHWC" } else { "NCHW" };
+        let layout = match (self.batched, self.channels_last) {
+            (true, false) => "NCHW",
+            (true, true) => "NHWC",
+            (false, false) => "CHW",
+            (false, true) => "HWC",
+        };
         Ok(vec![format!(
             "{layout} {:?}, kernel {}",
             self.geometry,
@@ -102,13 +119,19 @@ impl EvalOp for NativeDepthwise {
         let input = args_1!(inputs);
         let (image_in, image_out) = self.image_shapes();
         let shape = input.shape();
+        let lead = self.batched as usize;
         ensure!(
-            shape.len() == 4 && shape[1..] == image_in,
-            "NativeDepthwise: input {shape:?}, expected N×{image_in:?}"
+            shape.len() == 3 + lead && shape[lead..] == image_in,
+            "NativeDepthwise: input {shape:?}, expected {}{image_in:?}",
+            if self.batched { "N×" } else { "" }
         );
-        let n = shape[0];
+        let n = if self.batched { shape[0] } else { 1 };
         let x = input.try_as_plain_ram()?.as_slice::<f32>()?;
-        let mut output = Tensor::zero::<f32>(&[n, image_out[0], image_out[1], image_out[2]])?;
+        let mut output = if self.batched {
+            Tensor::zero::<f32>(&[n, image_out[0], image_out[1], image_out[2]])?
+        } else {
+            Tensor::zero::<f32>(&image_out)?
+        };
         let g = &self.geometry;
         let (len_in, len_out) = (image_in.iter().product(), image_out.iter().product());
         let (w, b) = (
@@ -141,13 +164,19 @@ impl TypedOp for NativeDepthwise {
             bail!("NativeDepthwise takes one input, got {}", inputs.len())
         };
         let (image_in, image_out) = self.image_shapes();
+        let lead = self.batched as usize;
         ensure!(
             input.datum_type == f32::datum_type()
-                && input.rank() == 4
-                && (0..3).all(|i| input.shape[i + 1] == image_in[i].to_dim()),
-            "NativeDepthwise: input {input:?}, expected f32 N×{image_in:?}"
+                && input.rank() == 3 + lead
+                && (0..3).all(|i| input.shape[i + lead] == image_in[i].to_dim()),
+            "NativeDepthwise: input {input:?}, expected f32 {}{image_in:?}",
+            if self.batched { "N×" } else { "" }
         );
-        let mut shape: TVec<TDim> = tvec![input.shape[0].clone()];
+        let mut shape: TVec<TDim> = if self.batched {
+            tvec![input.shape[0].clone()]
+        } else {
+            tvec![]
+        };
         shape.extend(image_out.iter().map(|d| d.to_dim()));
         Ok(tvec!(f32::fact(shape)))
     }
@@ -157,6 +186,7 @@ impl TypedOp for NativeDepthwise {
         let per_image = g.output_len().unwrap_or(0) * g.kh * g.kw;
         let n = inputs
             .first()
+            .filter(|_| self.batched)
             .map(|f| f.shape[0].clone())
             .unwrap_or(1.into());
         Ok(tvec!((Cost::FMA(f32::datum_type()), n * per_image)))
@@ -205,6 +235,48 @@ mod tests {
         let w = |t: usize| (t * 3) as f32 / 27.0;
         let want = 0.5 + w(4) * x0(0, 0) + w(5) * x0(0, 1) + w(7) * x0(1, 0) + w(8) * x0(1, 1);
         assert!((first[[0, 0, 0, 0]] - want).abs() < 1e-5);
+    }
+
+    /// Without the batch axis (tract's single-image plans): the same numbers.
+    #[test]
+    fn unbatched_maps_give_the_batched_result() {
+        let nchw: Vec<f32> = (0..60).map(|i| ((i * 5) % 13) as f32 - 6.0).collect();
+        for channels_last in [false, true] {
+            let x4 = Tensor::from_shape(
+                if channels_last {
+                    &[1, 4, 5, 3]
+                } else {
+                    &[1, 3, 4, 5]
+                },
+                &nchw,
+            )
+            .unwrap();
+            let x3 = Tensor::from_shape(
+                if channels_last {
+                    &[4, 5, 3]
+                } else {
+                    &[3, 4, 5]
+                },
+                &nchw,
+            )
+            .unwrap();
+            let a = op(channels_last)
+                .eval(&EvalContext::out_of_plan(), tvec!(x4.into()))
+                .unwrap();
+            let b = op(channels_last)
+                .unbatched()
+                .eval(&EvalContext::out_of_plan(), tvec!(x3.clone().into()))
+                .unwrap();
+            assert_eq!(b[0].shape().len(), 3);
+            let (a, b) = (
+                a[0].as_slice::<f32>().unwrap(),
+                b[0].as_slice::<f32>().unwrap(),
+            );
+            assert_eq!(a, b);
+            let fact = f32::fact(x3.shape());
+            assert!(op(channels_last).unbatched().output_facts(&[&fact]).is_ok());
+            assert!(op(channels_last).output_facts(&[&fact]).is_err());
+        }
     }
 
     #[test]

@@ -288,7 +288,8 @@ fn replace_unary<O: TypedOp>(
 }
 
 /// `node`'s conv when it is a float depthwise convolution (one filter per channel,
-/// kernel and bias as inputs) over a rank-4 f32 map: what both depthwise rules rewrite.
+/// kernel and bias as inputs) over an f32 image map, with or without the batch axis
+/// (tract drops it from single-image plans): what both depthwise rules rewrite.
 fn float_depthwise<'a>(model: &TypedModel, node: &'a TypedNode) -> TractResult<Option<&'a Conv>> {
     let Some(conv) = node.op_as::<Conv>() else {
         return Ok(None);
@@ -300,7 +301,7 @@ fn float_depthwise<'a>(model: &TypedModel, node: &'a TypedNode) -> TractResult<O
         && conv.q_params.is_none()
         && node.inputs.len() == 3
         && fact.datum_type == f32::datum_type()
-        && fact.rank() == 4)
+        && (fact.rank() == 4 || fact.rank() == 3))
         .then_some(conv))
 }
 
@@ -533,17 +534,21 @@ pub fn native_depthwise(
     let c = conv.input_channels();
     let spec = &conv.pool_spec;
     let fact = model.outlet_fact(node.inputs[0])?;
-    let channels_last = match spec.data_format {
-        DataFormat::NCHW => false,
-        DataFormat::NHWC => true,
-        _ => return Ok(None),
+    let (channels_last, batched) = match spec.data_format {
+        DataFormat::NCHW => (false, true),
+        DataFormat::NHWC => (true, true),
+        DataFormat::CHW => (false, false),
+        DataFormat::HWC => (true, false),
     };
+    if fact.rank() != 3 + batched as usize {
+        return Ok(None);
+    }
     let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
     if spec.kernel_shape.len() != 2 || !ones(&spec.strides) || !ones(&spec.dilations) {
         return Ok(None);
     }
     let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
-    let (h, w, c_in) = match (channels_last, &dims[1..]) {
+    let (h, w, c_in) = match (channels_last, &dims[batched as usize..]) {
         (false, &[Some(c), Some(h), Some(w)]) | (true, &[Some(h), Some(w), Some(c)]) => (h, w, c),
         _ => return Ok(None),
     };
@@ -590,6 +595,7 @@ pub fn native_depthwise(
         vec![bias[0]; c]
     };
     let op = NativeDepthwise::new(geometry, channels_last, weights, bias)?;
+    let op = if batched { op } else { op.unbatched() };
     replace_unary("native-depthwise", model, node, op)
 }
 
