@@ -50,8 +50,9 @@
 //! - `ceusp-cli`: pipeline accuracy on a labelled split (`ceusp_cli::eval`) and the `ceusp`
 //!   command-line tool.
 #![cfg_attr(not(feature = "std"), no_std)]
-// Denied everywhere; the exception (std only) is the x86-64 table-scan variants, which call
-// their AVX-512 / AVX2 builds after run-time feature detection (`search::simd`).
+// Denied everywhere; the exceptions are the table scan's kernels and builds: SIMD loads and
+// `asm!` (`search::kernel`), and the calls of target-feature builds after run-time feature
+// detection (`search::variants`), each with its SAFETY comment.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

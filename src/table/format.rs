@@ -150,6 +150,7 @@ pub fn declared_image_len(prefix: &[u8]) -> Result<usize, TableError> {
     image_len(header.params_len, header.stride, header.count).ok_or(TableError::SizeOverflow)
 }
 
+#[inline]
 pub(crate) fn read_u16(b: &[u8], at: usize) -> u16 {
     let mut a = [0u8; 2];
     if let Some(s) = b.get(at..at + 2) {
@@ -158,6 +159,7 @@ pub(crate) fn read_u16(b: &[u8], at: usize) -> u16 {
     u16::from_le_bytes(a)
 }
 
+#[inline]
 pub(crate) fn read_u32(b: &[u8], at: usize) -> u32 {
     let mut a = [0u8; 4];
     if let Some(s) = b.get(at..at + 4) {
@@ -166,6 +168,7 @@ pub(crate) fn read_u32(b: &[u8], at: usize) -> u32 {
     u32::from_le_bytes(a)
 }
 
+#[inline]
 pub(crate) fn read_u64(b: &[u8], at: usize) -> u64 {
     let mut a = [0u8; 8];
     if let Some(s) = b.get(at..at + 8) {
@@ -283,6 +286,7 @@ impl Header {
 }
 
 /// Decodes entry record `rec` (exactly `stride` bytes). `None` if a field is invalid.
+#[inline]
 pub(crate) fn decode_entry(rec: &[u8], code_len: usize) -> Option<EntryRef<'_>> {
     let position = GeoPoint::from_e7(
         read_u32(rec, entry_offset::LAT_E7) as i32,

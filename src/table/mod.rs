@@ -27,6 +27,7 @@ pub mod format;
 mod pca;
 mod projection;
 mod ram;
+mod records;
 mod view;
 
 use core::fmt;
@@ -41,6 +42,7 @@ pub use pca::PcaParams;
 pub(crate) use projection::encode as projection_encode;
 pub use projection::Projection;
 pub use ram::RamTable;
+pub use records::Records;
 pub use view::TableView;
 
 /// How tile descriptors are encoded in the table.
@@ -142,6 +144,12 @@ pub trait Gallery {
     /// The projection a descriptor goes through before quantization, for codecs that
     /// have one ([`Codec::PcaInt8`]); `None` for [`Codec::Int8`].
     fn projection(&self) -> Option<Projection<'_>> {
+        None
+    }
+    /// The entries as raw records validated once, for the search's fast path (no
+    /// per-entry decoding). Only this crate's tables can make [`Records`]; the default,
+    /// `None`, scans through [`Gallery::entry`].
+    fn records(&self) -> Option<Records<'_>> {
         None
     }
     /// Whether the table has no entries.

@@ -1,7 +1,7 @@
 //! Zero-copy reader of a flash table image.
 
 use super::format::{self, Header};
-use super::{Codec, EntryRef, Gallery, Projection, TableError, TableMeta};
+use super::{Codec, EntryRef, Gallery, Projection, Records, TableError, TableMeta};
 
 /// A validated table image, borrowed from flash (or any byte slice).
 ///
@@ -139,5 +139,9 @@ impl Gallery for TableView<'_> {
     }
     fn projection(&self) -> Option<Projection<'_>> {
         TableView::projection(self)
+    }
+    fn records(&self) -> Option<Records<'_>> {
+        // Every record was checked by `parse`.
+        Records::from_validated(self.entries, self.header.stride, self.header.code_len)
     }
 }

@@ -9,11 +9,24 @@
 //! table's codec decides how: Int8 quantizes the descriptor, PcaInt8 projects it first),
 //! or on the host by [`QueryBuf::prepare`] (feature `std`).
 
+//!
+//! The scan reads a [`TableView`](crate::table::TableView)'s records raw (they were
+//! validated once by `parse`): no per-entry decoding, tile id and position read only for
+//! entries that enter the top-K, short codes eight entries per kernel call. Every
+//! instruction-set build returns the same matches, bit for bit (`variants`).
+
 use core::fmt;
 
-use crate::descriptor::{dot_i8_same_len, quantize_into, DescriptorError, Query};
-use crate::geo::{GeoPoint, LocalFrame};
+use crate::descriptor::{quantize_into, DescriptorError, Query};
+use crate::geo::GeoPoint;
 use crate::table::{Codec, Gallery};
+
+mod kernel;
+mod scan;
+mod variants;
+mod window;
+
+use window::WindowTest;
 
 /// One search hit.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -232,61 +245,6 @@ impl QueryBuf {
     }
 }
 
-/// A precomputed window test: an integer bounding box first, then the exact distance.
-struct WindowTest {
-    frame: LocalFrame,
-    radius2: f64,
-    lat_lo: i64,
-    lat_hi: i64,
-    lon_e7_span: i64,
-    lon_centre: i64,
-}
-
-impl WindowTest {
-    fn new(w: &GeoWindow) -> Result<Self, SearchError> {
-        if w.radius_m.is_nan() || w.radius_m < 0.0 || w.radius_m.is_infinite() {
-            return Err(SearchError::BadWindow);
-        }
-        let frame = LocalFrame::new(w.centre);
-        let m_per_e7_lat =
-            crate::geo::EARTH_RADIUS_M * core::f64::consts::PI / 180.0 / crate::geo::E7;
-        let cos_lat = libm::cos(w.centre.lat_deg().to_radians()).max(1e-9);
-        // +1 unit of slack so rounding never excludes a tile the exact test would keep.
-        // Spans are capped at the whole globe, so a huge radius cannot overflow.
-        const GLOBE_E7: i64 = 3_600_000_000;
-        let dlat = ((w.radius_m / m_per_e7_lat) as i64)
-            .saturating_add(1)
-            .min(GLOBE_E7);
-        let dlon = ((w.radius_m / (m_per_e7_lat * cos_lat)) as i64)
-            .saturating_add(1)
-            .min(GLOBE_E7);
-        Ok(WindowTest {
-            frame,
-            radius2: w.radius_m * w.radius_m,
-            lat_lo: w.centre.lat_e7() as i64 - dlat,
-            lat_hi: w.centre.lat_e7() as i64 + dlat,
-            lon_e7_span: dlon,
-            lon_centre: w.centre.lon_e7() as i64,
-        })
-    }
-
-    fn contains(&self, p: GeoPoint) -> bool {
-        let lat = p.lat_e7() as i64;
-        if lat < self.lat_lo || lat > self.lat_hi {
-            return false;
-        }
-        let mut dlon = (p.lon_e7() as i64 - self.lon_centre).abs();
-        if dlon > 1_800_000_000 {
-            dlon = 3_600_000_000 - dlon;
-        }
-        if dlon > self.lon_e7_span {
-            return false;
-        }
-        let l = self.frame.to_local(p);
-        l.east_m * l.east_m + l.north_m * l.north_m <= self.radius2
-    }
-}
-
 /// The `K` best entries of `gallery` for `query`, optionally within `window`.
 ///
 /// Returns fewer than `K` matches when the table (or the window) holds fewer tiles.
@@ -306,145 +264,14 @@ pub fn top_k<G: Gallery + ?Sized, const K: usize>(
     if K == 0 {
         return Ok(heapless::Vec::new());
     }
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if let Some(top) = simd::scan_wide(gallery, query, window.as_ref()) {
-        return Ok(top);
-    }
-    Ok(scan(gallery, query, window.as_ref()))
-}
-
-/// The scan itself, inlined into each instruction-set variant: with `std` on x86-64 the
-/// int8 dot product is compiled for AVX-512BW or AVX2 as well (picked at run time; the
-/// baseline's SSE2 widens 8 lanes at a time), elsewhere for the build's target.
-#[inline(always)]
-fn scan<G: Gallery + ?Sized, const K: usize>(
-    gallery: &G,
-    query: &Query<'_>,
-    window: Option<&WindowTest>,
-) -> TopK<K> {
-    let mut top: TopK<K> = heapless::Vec::new();
-    for i in 0..gallery.len() {
-        let Some(e) = gallery.entry(i) else { break };
-        if let Some(w) = window {
-            if !w.contains(e.position) {
-                continue;
-            }
-        }
-        let dot = dot_i8_same_len(query.codes(), e.codes);
-        let score = dot as f32 * e.scale * query.scale();
-        let m = Match {
-            index: i as u32,
-            tile_id: e.tile_id,
-            position: e.position,
-            score,
-            dot,
-        };
-        insert(&mut top, m);
-    }
-    top
-}
-
-/// [`scan`] compiled for wider vectors; `unsafe` only because calling a
-/// target-feature function is, after the CPU reported the feature.
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[allow(unsafe_code)]
-mod simd {
-    use super::{scan, Gallery, Query, TopK, WindowTest};
-
-    /// The scan on the widest of AVX-512BW and AVX2 this CPU has, or `None`.
-    pub(super) fn scan_wide<G: Gallery + ?Sized, const K: usize>(
-        gallery: &G,
-        query: &Query<'_>,
-        window: Option<&WindowTest>,
-    ) -> Option<TopK<K>> {
-        if std::is_x86_feature_detected!("avx512bw") {
-            // SAFETY: the CPU has AVX-512BW.
-            return Some(unsafe { scan_avx512bw(gallery, query, window) });
-        }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2.
-            return Some(unsafe { scan_avx2(gallery, query, window) });
-        }
-        None
-    }
-
-    #[target_feature(enable = "avx512bw")]
-    fn scan_avx512bw<G: Gallery + ?Sized, const K: usize>(
-        gallery: &G,
-        query: &Query<'_>,
-        window: Option<&WindowTest>,
-    ) -> TopK<K> {
-        scan(gallery, query, window)
-    }
-
-    #[target_feature(enable = "avx2")]
-    fn scan_avx2<G: Gallery + ?Sized, const K: usize>(
-        gallery: &G,
-        query: &Query<'_>,
-        window: Option<&WindowTest>,
-    ) -> TopK<K> {
-        scan(gallery, query, window)
-    }
-
-    /// The wider builds of the scan this CPU runs, by name, narrowest first: what the
-    /// tests compare with the baseline (dispatch runs only the widest).
-    #[cfg(test)]
-    pub(super) fn variants<G: Gallery + ?Sized, const K: usize>(
-    ) -> std::vec::Vec<(&'static str, super::Scan<G, K>)> {
-        let mut v: std::vec::Vec<(&'static str, super::Scan<G, K>)> = std::vec::Vec::new();
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: listed only where the CPU has AVX2.
-            v.push(("avx2", |g, q, w| unsafe { scan_avx2(g, q, w) }));
-        }
-        if std::is_x86_feature_detected!("avx512bw") {
-            // SAFETY: listed only where the CPU has AVX-512BW.
-            v.push(("avx512bw", |g, q, w| unsafe { scan_avx512bw(g, q, w) }));
-        }
-        v
-    }
-}
-
-/// A build of [`scan`].
-#[cfg(test)]
-type Scan<G, const K: usize> = fn(&G, &Query<'_>, Option<&WindowTest>) -> TopK<K>;
-
-/// Every build of [`scan`] this CPU runs, the baseline (the build's target) first.
-#[cfg(test)]
-fn variants<G: Gallery + ?Sized, const K: usize>() -> heapless::Vec<(&'static str, Scan<G, K>), 4> {
-    #[allow(unused_mut)]
-    let mut v: heapless::Vec<(&'static str, Scan<G, K>), 4> = heapless::Vec::new();
-    let _ = v.push(("baseline", |g, q, w| scan(g, q, w)));
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    for variant in simd::variants() {
-        let _ = v.push(variant);
-    }
-    v
-}
-
-/// Inserts `m` keeping `top` sorted by score (desc), earlier entries first on ties.
-fn insert<const K: usize>(top: &mut TopK<K>, m: Match) {
-    if top.is_full() {
-        match top.last() {
-            // Strictly better only: an equal score never displaces an earlier entry.
-            Some(last) if m.score > last.score => {
-                top.pop();
-            }
-            _ => return,
-        }
-    }
-    let at = top
-        .iter()
-        .position(|t| t.score < m.score)
-        .unwrap_or(top.len());
-    // Cannot fail: there is room (not full, or one was just popped).
-    let _ = top.insert(at, m);
+    Ok(variants::run(gallery, query, window.as_ref()))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::descriptor::{QueryCode, MAX_SCALE};
-    use crate::table::{RamTable, TableMeta};
+    use crate::table::{RamTable, TableMeta, TableView};
     use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
     use rand_xoshiro::SplitMix64;
 
@@ -498,7 +325,7 @@ mod tests {
         let v: heapless::Vec<f32, D> = (0..D).map(|_| next()).collect();
         let q = QueryCode::<D>::quantize(&v).unwrap();
         let picked: TopK<10> = top_k(&t, &q.as_query(), None).unwrap();
-        let baseline: TopK<10> = scan(&t, &q.as_query(), None);
+        let baseline: TopK<10> = variants::portable(&t, &q.as_query(), None);
         assert_eq!(picked, baseline);
         assert_eq!(picked.len(), 10);
     }
@@ -549,9 +376,10 @@ mod tests {
 
     /// The variants a CPU with these features must run, asked independently of
     /// [`variants`].
-    fn expected_variants() -> heapless::Vec<&'static str, 4> {
+    fn expected_variants() -> heapless::Vec<&'static str, 6> {
         #[allow(unused_mut)]
         let mut v = heapless::Vec::new();
+        let _ = v.push("portable");
         let _ = v.push("baseline");
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         for (feature, name) in [
@@ -562,12 +390,16 @@ mod tests {
                 let _ = v.push(name);
             }
         }
+        #[cfg(all(feature = "std", target_arch = "aarch64"))]
+        if std::arch::is_aarch64_feature_detected!("dotprod") {
+            let _ = v.push("neon-dotprod");
+        }
         v
     }
 
     #[test]
     fn variants_are_the_cpus() {
-        let names: heapless::Vec<&str, 4> = variants::<RamTable<1, 1>, 1>()
+        let names: heapless::Vec<&str, 6> = variants::list::<RamTable<1, 1>, 1>()
             .iter()
             .map(|v| v.0)
             .collect();
@@ -576,7 +408,9 @@ mod tests {
     }
 
     /// A table of `rows` (codes, scale, position offset) and a query: every variant
-    /// must return the baseline's matches, bit for bit, with and without a window.
+    /// must return the portable scan's matches, bit for bit, with and without a window,
+    /// on a `RamTable` (entry by entry) and on its flash image (raw records, word-aligned
+    /// and not).
     fn check_all<const D: usize>(
         rows: &[(std::vec::Vec<i8>, f32, (i32, i32))],
         query: &[i8],
@@ -593,25 +427,44 @@ mod tests {
             centre: gp(30.0, 120.0),
             radius_m: 500.0,
         };
+        // The image at offset 0 (4-aligned in a u32 buffer) and at offset 1.
+        let len =
+            crate::table::format::image_len(0, crate::table::format::entry_stride(D), rows.len())
+                .unwrap();
+        let mut words = std::vec![0u32; len / 4 + 1];
+        let buf: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
+        let mut odd = std::vec![0u8; len + 1];
+        let views = if rows.is_empty() {
+            (None, None)
+        } else {
+            t.write_to(&mut buf[..len]).unwrap();
+            odd[1..].copy_from_slice(&buf[..len]);
+            (
+                Some(TableView::parse(&buf[..len]).unwrap()),
+                Some(TableView::parse(&odd[1..]).unwrap()),
+            )
+        };
         let windows = [None, Some(WindowTest::new(&window).unwrap())];
         for w in &windows {
-            let want: TopK<7> = scan(&t, &q, w.as_ref());
-            let all: TopK<64> = scan(&t, &q, w.as_ref());
-            for (name, run) in variants::<RamTable<64, D>, 7>() {
-                assert_eq!(
-                    run(&t, &q, w.as_ref()),
-                    want,
-                    "{name}, D {D}, {} rows",
-                    rows.len()
-                );
+            let want: TopK<7> = variants::portable(&t, &q, w.as_ref());
+            let all: TopK<64> = variants::portable(&t, &q, w.as_ref());
+            let ctx = |name: &str, what: &str| {
+                std::format!("{name} on {what}, D {D}, {} rows", rows.len())
+            };
+            for (name, run) in variants::list::<RamTable<64, D>, 7>() {
+                assert_eq!(run(&t, &q, w.as_ref()), want, "{}", ctx(name, "RamTable"));
             }
-            for (name, run) in variants::<RamTable<64, D>, 64>() {
-                assert_eq!(
-                    run(&t, &q, w.as_ref()),
-                    all,
-                    "{name}, D {D}, {} rows",
-                    rows.len()
-                );
+            for (name, run) in variants::list::<RamTable<64, D>, 64>() {
+                assert_eq!(run(&t, &q, w.as_ref()), all, "{}", ctx(name, "RamTable"));
+            }
+            for (what, view) in [("view", &views.0), ("unaligned view", &views.1)] {
+                let Some(view) = view else { continue };
+                for (name, run) in variants::list::<TableView<'_>, 7>() {
+                    assert_eq!(run(view, &q, w.as_ref()), want, "{}", ctx(name, what));
+                }
+                for (name, run) in variants::list::<TableView<'_>, 64>() {
+                    assert_eq!(run(view, &q, w.as_ref()), all, "{}", ctx(name, what));
+                }
             }
         }
     }

@@ -1,0 +1,219 @@
+//! The int8 dot-product kernels of the table scan, one module per instruction-set family.
+//!
+//! A kernel is made for one query ([`Dots`]): `one` is the dot product with one code,
+//! `block` the dot products of [`BLOCK`] consecutive records of a [`Records`] (short codes
+//! are cheaper several at a time: the query is loaded once and the per-entry sums are
+//! reduced together). Every kernel computes the exact `i32` sum, so every variant returns
+//! the same numbers as [`Portable`], the reference the tests hold them to.
+
+use crate::descriptor::dot_i8_same_len;
+use crate::table::Records;
+
+#[cfg(all(target_arch = "arm", ceusp_arm_dsp))]
+pub(super) mod dsp;
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+pub(super) mod neon;
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+pub(super) mod x86;
+
+/// Records per call of [`Dots::block`].
+pub(super) const BLOCK: usize = 8;
+
+/// The dot products of one query with table codes.
+pub(super) trait Dots {
+    /// `dot(query, code)`; `code` is as long as the query.
+    fn one(&self, code: &[i8]) -> i32;
+
+    /// The dots of records `first .. first + BLOCK` into `out` (0 for a record past the
+    /// end, which a caller never asks for).
+    #[inline(always)]
+    fn block(&self, records: &Records<'_>, first: usize, out: &mut [i32; BLOCK]) {
+        block_by_one(self, records, first, out);
+    }
+
+    /// [`Dots::block`], and each record's score `dot as f32 · scale · q_scale` (the
+    /// scan's expression: IEEE products in that order, so a vector kernel rounds alike).
+    #[inline(always)]
+    fn block_scores(
+        &self,
+        records: &Records<'_>,
+        first: usize,
+        q_scale: f32,
+        dot: &mut [i32; BLOCK],
+        score: &mut [f32; BLOCK],
+    ) {
+        self.block(records, first, dot);
+        for (k, (s, &d)) in score.iter_mut().zip(dot.iter()).enumerate() {
+            *s = d as f32 * records.scale(first + k) * q_scale;
+        }
+    }
+}
+
+/// [`Dots::block`] as [`BLOCK`] calls of [`Dots::one`].
+#[inline(always)]
+pub(super) fn block_by_one<D: Dots + ?Sized>(
+    dots: &D,
+    records: &Records<'_>,
+    first: usize,
+    out: &mut [i32; BLOCK],
+) {
+    for (k, o) in out.iter_mut().enumerate() {
+        *o = first
+            .checked_add(k)
+            .and_then(|i| records.code_scale(i))
+            .map_or(0, |(code, _)| dots.one(code));
+    }
+}
+
+/// The portable loop: the reference, and the kernel of builds without a faster one
+/// (compiled for the build's target, so it still vectorises where the target has SIMD).
+#[derive(Clone, Copy)]
+pub(super) struct Portable<'q> {
+    query: &'q [i8],
+}
+
+impl<'q> Portable<'q> {
+    pub(super) fn new(query: &'q [i8]) -> Self {
+        Portable { query }
+    }
+}
+
+impl Dots for Portable<'_> {
+    #[inline(always)]
+    fn one(&self, code: &[i8]) -> i32 {
+        dot_i8_same_len(self.query, code)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::boxed::Box;
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::table::format::{entry_offset, entry_stride};
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
+
+    /// Every kernel this build and CPU run, but the reference.
+    fn kernels(query: &[i8]) -> Vec<(&'static str, Box<dyn Dots + '_>)> {
+        #[allow(unused_mut)]
+        let mut v: Vec<(&'static str, Box<dyn Dots + '_>)> = Vec::new();
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if let Some(k) = x86::Avx2::new(query) {
+            v.push(("avx2", Box::new(k)));
+        }
+        #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+        {
+            v.push(("neon", Box::new(neon::Neon::new(query))));
+            #[cfg(feature = "std")]
+            if let Some(k) = neon::NeonDot::new(query) {
+                v.push(("neon-dotprod", Box::new(k)));
+            }
+        }
+        let _ = query;
+        v
+    }
+
+    /// The kernels this CPU must have, asked independently of [`kernels`].
+    #[test]
+    fn kernels_are_the_cpus() {
+        let names: Vec<&str> = kernels(&[1]).iter().map(|k| k.0).collect();
+        #[allow(unused_mut)]
+        let mut want: Vec<&str> = Vec::new();
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if std::is_x86_feature_detected!("avx2") {
+            want.push("avx2");
+        }
+        #[cfg(target_arch = "aarch64")]
+        {
+            want.push("neon");
+            if std::arch::is_aarch64_feature_detected!("dotprod") {
+                want.push("neon-dotprod");
+            }
+        }
+        std::println!("dot-product kernels on this CPU: {names:?} (and the portable reference)");
+        assert_eq!(names, want);
+    }
+
+    /// `count` records of `code_len`-byte codes (fixed fields zero: kernels read codes
+    /// only), from `fill(record, byte)`.
+    fn image(count: usize, code_len: usize, mut fill: impl FnMut(usize, usize) -> i8) -> Vec<u8> {
+        let stride = entry_stride(code_len);
+        let mut b = std::vec![0u8; count * stride];
+        for (r, rec) in b.chunks_exact_mut(stride).enumerate() {
+            for (j, c) in rec[entry_offset::CODE..][..code_len].iter_mut().enumerate() {
+                *c = fill(r, j) as u8;
+            }
+        }
+        b
+    }
+
+    /// Each kernel's `one` and `block` (at every starting record, so blocks straddle
+    /// odd counts) against the portable reference.
+    fn check(count: usize, code_len: usize, query: &[i8], bytes: &[u8]) {
+        let records = Records::from_validated(bytes, entry_stride(code_len), code_len).unwrap();
+        let reference = Portable::new(query);
+        let want: Vec<i32> = (0..count)
+            .map(|i| reference.one(records.code_scale(i).unwrap().0))
+            .collect();
+        for (name, k) in kernels(query) {
+            for (i, &w) in want.iter().enumerate() {
+                let code = records.code_scale(i).unwrap().0;
+                assert_eq!(k.one(code), w, "{name} one, len {code_len}, record {i}");
+            }
+            for first in 0..=count.saturating_sub(BLOCK) {
+                if count < BLOCK {
+                    break;
+                }
+                let mut out = [0; BLOCK];
+                k.block(&records, first, &mut out);
+                assert_eq!(
+                    &out[..],
+                    &want[first..first + BLOCK],
+                    "{name} block, len {code_len}, first {first} of {count}"
+                );
+            }
+        }
+    }
+
+    const LENS: [usize; 22] = [
+        1, 2, 3, 4, 7, 8, 9, 15, 16, 17, 31, 32, 33, 48, 63, 64, 65, 96, 127, 128, 300, 2560,
+    ];
+
+    #[test]
+    fn every_kernel_matches_the_reference_on_random_codes() {
+        let mut rng = SplitMix64::seed_from_u64(0x0d07);
+        for &len in &LENS {
+            for count in [1, 7, 8, 9, 17, 24] {
+                let mut next = || match rng.next_u64() % 8 {
+                    0 => -128,
+                    1 => 127,
+                    _ => rng.next_u64() as i8,
+                };
+                let query: Vec<i8> = (0..len).map(|_| next()).collect();
+                let bytes = image(count, len, |_, _| next());
+                check(count, len, &query, &bytes);
+            }
+        }
+    }
+
+    #[test]
+    fn every_kernel_matches_the_reference_on_extremes() {
+        // All -128 against all -128: the largest pair sums (2 · 128² per 16-bit pair).
+        for &len in &LENS {
+            for (q, t) in [
+                (-128i8, -128i8),
+                (-128, 127),
+                (127, 127),
+                (127, -128),
+                (0, -128),
+            ] {
+                let query = std::vec![q; len];
+                let bytes = image(17, len, |r, j| if (r + j) % 5 == 0 { 0 } else { t });
+                check(17, len, &query, &bytes);
+            }
+        }
+    }
+}
