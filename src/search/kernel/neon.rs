@@ -33,11 +33,8 @@ impl Dots for Neon<'_> {
 
     #[inline(always)]
     fn block(&self, records: &Records<'_>, first: usize, out: &mut [i32; BLOCK]) {
-        dots8(self.query, records, first, out, |acc, t, q| {
-            let lo = vmull_s8(vget_low_s8(t), vget_low_s8(q));
-            let hi = vmull_high_s8(t, q);
-            vpadalq_s16(vpadalq_s16(acc, lo), hi)
-        });
+        // SAFETY: this module is built only where the target has NEON.
+        unsafe { dots8_mull(self.query, records, first, out) }
     }
 }
 
@@ -70,11 +67,76 @@ impl Dots for NeonDot<'_> {
     }
 }
 
-#[cfg(feature = "std")]
-#[inline]
-#[target_feature(enable = "dotprod")]
-fn dots8_sdot(query: &[i8], records: &Records<'_>, first: usize, out: &mut [i32; BLOCK]) {
-    dots8(query, records, first, out, |acc, t, q| {
+/// A function computing the dots of records `first .. first + 8` with `query`, 16 code
+/// bytes at a time by `$step` (`acc` += the products of `t` and `q`), the rest by the
+/// portable loop. A macro, not a closure: each copy is compiled with its own features.
+macro_rules! dots8 {
+    ($(#[$attr:meta])* fn $name:ident, |$acc:ident, $t:ident, $q:ident| $step:expr) => {
+        $(#[$attr])*
+        fn $name(query: &[i8], records: &Records<'_>, first: usize, out: &mut [i32; BLOCK]) {
+            let stride = records.stride();
+            let bytes = records.bytes();
+            let n = records.code_len();
+            // One bounds check for the block (as the x86 kernel).
+            let in_bounds = first
+                .checked_add(BLOCK)
+                .and_then(|end| end.checked_mul(stride))
+                .is_some_and(|end| end <= bytes.len());
+            if !in_bounds || query.len() != n {
+                return block_by_one(&Portable::new(query), records, first, out);
+            }
+            let base = first * stride + entry_offset::CODE;
+            let chunks = n / 16;
+            let mut acc = [vdupq_n_s32(0); BLOCK];
+            for c in 0..chunks {
+                let off = c * 16;
+                // SAFETY: `off + 16 ≤ n = query.len()`.
+                let q = unsafe { vld1q_s8(query.as_ptr().add(off)) };
+                for (k, a) in acc.iter_mut().enumerate() {
+                    // SAFETY: record `first + k`'s code is bytes `base + k·stride ..` `+ n`, inside
+                    // `bytes` (the block ends by `bytes.len()`, and a record holds its 16 fixed
+                    // bytes and `n` code bytes within its stride); `off + 16 ≤ n`. `vld1q_s8`
+                    // needs no alignment.
+                    let t = unsafe { vld1q_s8(bytes.as_ptr().add(base + k * stride + off).cast()) };
+                    *a = {
+                        let ($acc, $t, $q) = (*a, t, q);
+                        $step
+                    };
+                }
+            }
+            for (o, a) in out.iter_mut().zip(acc) {
+                *o = vaddvq_s32(a);
+            }
+            let done = chunks * 16;
+            if done < n {
+                let q = query.get(done..).unwrap_or_default();
+                for (k, o) in out.iter_mut().enumerate() {
+                    if let Some((code, _)) = records.code_scale(first + k) {
+                        *o += Portable::new(q).one(code.get(done..).unwrap_or_default());
+                    }
+                }
+            }
+        }
+    };
+}
+
+dots8!(
+    #[inline]
+    #[target_feature(enable = "neon")]
+    fn dots8_mull,
+    |acc, t, q| {
+        let lo = vmull_s8(vget_low_s8(t), vget_low_s8(q));
+        let hi = vmull_high_s8(t, q);
+        vpadalq_s16(vpadalq_s16(acc, lo), hi)
+    }
+);
+
+dots8!(
+    #[cfg(feature = "std")]
+    #[inline]
+    #[target_feature(enable = "neon,dotprod")]
+    fn dots8_sdot,
+    |acc, t, q| {
         let mut acc = acc;
         // SAFETY: `sdot` only reads and writes these vector registers; the CPU has
         // `dotprod` (this function's target feature, detected before any call).
@@ -88,56 +150,5 @@ fn dots8_sdot(query: &[i8], records: &Records<'_>, first: usize, out: &mut [i32;
             );
         }
         acc
-    });
-}
-
-/// The dots of records `first .. first + 8` with `query`, 16 code bytes at a time through
-/// `step(acc, record bytes, query bytes)`, the rest by the portable loop.
-#[inline(always)]
-fn dots8(
-    query: &[i8],
-    records: &Records<'_>,
-    first: usize,
-    out: &mut [i32; BLOCK],
-    step: impl Fn(int32x4_t, int8x16_t, int8x16_t) -> int32x4_t,
-) {
-    let stride = records.stride();
-    let bytes = records.bytes();
-    let n = records.code_len();
-    // One bounds check for the block (as the x86 kernel).
-    let in_bounds = first
-        .checked_add(BLOCK)
-        .and_then(|end| end.checked_mul(stride))
-        .is_some_and(|end| end <= bytes.len());
-    if !in_bounds || query.len() != n {
-        return block_by_one(&Portable::new(query), records, first, out);
     }
-    let base = first * stride + entry_offset::CODE;
-    let chunks = n / 16;
-    let mut acc = [vdupq_n_s32(0); BLOCK];
-    for c in 0..chunks {
-        let off = c * 16;
-        // SAFETY: `off + 16 ≤ n = query.len()`.
-        let q = unsafe { vld1q_s8(query.as_ptr().add(off)) };
-        for (k, a) in acc.iter_mut().enumerate() {
-            // SAFETY: record `first + k`'s code is bytes `base + k·stride ..` `+ n`, inside
-            // `bytes` (the block ends by `bytes.len()`, and a record holds its 16 fixed
-            // bytes and `n` code bytes within its stride); `off + 16 ≤ n`. `vld1q_s8`
-            // needs no alignment.
-            let t = unsafe { vld1q_s8(bytes.as_ptr().add(base + k * stride + off).cast()) };
-            *a = step(*a, t, q);
-        }
-    }
-    for (o, a) in out.iter_mut().zip(acc) {
-        *o = vaddvq_s32(a);
-    }
-    let done = chunks * 16;
-    if done < n {
-        let q = query.get(done..).unwrap_or_default();
-        for (k, o) in out.iter_mut().enumerate() {
-            if let Some((code, _)) = records.code_scale(first + k) {
-                *o += Portable::new(q).one(code.get(done..).unwrap_or_default());
-            }
-        }
-    }
-}
+);
