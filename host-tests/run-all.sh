@@ -70,12 +70,14 @@ export CEUSP_ENCODER_FIXTURE="$CARGO_TARGET_DIR/encoder-fixture"
 
 step "firmware: the table fixture, then builds with a good and a corrupt table"
 cargo run --release -q -p host-tests --bin firmware-fixture -- "$FW_OUT"
-(cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo clippy --release -- -D warnings)
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo clippy --release --bins --examples -- -D warnings)
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo build --release --no-default-features --features rtt)
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table-corrupt.bin" cargo build --release)
 cp "$FW_ELF" "$FW_OUT/firmware-corrupt.elf"
 (cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo build --release)
 cp "$FW_ELF" "$FW_OUT/firmware.elf"
+# The scan's SXTB16 + SMLAD kernel against the portable dot product, on the target (QEMU).
+(cd firmware-example && CEUSP_TABLE="$FW_OUT/table.bin" cargo run --release --example scan_check)
 export CEUSP_FIRMWARE_ELF="$FW_OUT/firmware.elf" CEUSP_FIRMWARE_ELF_CORRUPT="$FW_OUT/firmware-corrupt.elf"
 export CEUSP_TABLE="$FW_OUT/table.bin" CEUSP_FW_REPORT="$FW_OUT/report.json"
 
