@@ -183,6 +183,7 @@ mod tests {
     ];
 
     #[test]
+    #[cfg_attr(miri, ignore = "only the reference runs under Miri (no CPU features)")]
     fn every_kernel_matches_the_reference_on_random_codes() {
         let mut rng = SplitMix64::seed_from_u64(0x0d07);
         for &len in &LENS {
@@ -200,6 +201,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "only the reference runs under Miri (no CPU features)")]
     fn every_kernel_matches_the_reference_on_extremes() {
         // All -128 against all -128: the largest pair sums (2 · 128² per 16-bit pair).
         for &len in &LENS {

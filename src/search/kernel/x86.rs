@@ -119,9 +119,13 @@ fn dots8(
     let span = BLOCK * stride;
     let ahead = first * stride + span.max(PREFETCH_AHEAD);
     for line in (0..span).step_by(64) {
-        // A hint only (never faults); `wrapping_add` keeps the address computation defined
-        // past the end.
-        _mm_prefetch::<_MM_HINT_T0>(bytes.as_ptr().wrapping_add(ahead + line).cast());
+        let at = bytes.as_ptr().wrapping_add(ahead + line).cast();
+        // SAFETY: a prefetch is a hint and never faults, past the end too (`wrapping_add`
+        // keeps the address computation defined). An unsafe fn on older Rust (the MSRV).
+        #[allow(unused_unsafe)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(at)
+        };
     }
     let chunks = n / 16;
     let mut acc = [_mm256_setzero_si256(); BLOCK];
