@@ -31,5 +31,6 @@ Instruction counts come from QEMU's \`-icount shift=0\` clock read through SysTi
 | mean | $(field instructions_per_query_mean) |
 | min / max | $(field instructions_per_query_min) / $(field instructions_per_query_max) |
 | per tile (mean) | $(( $(field instructions_per_query_mean) / $(field tiles) )) |
+| per code byte (mean) | $(python3 -c "import json; d=json.load(open('$json')); print(f\"{d['instructions_per_query_mean'] / (d['tiles'] * d['dim']):.2f}\")") |
 | boot: full table check (CRC-32 + every field) | $(field boot_check_instructions) |
 MD
