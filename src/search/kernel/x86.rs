@@ -53,12 +53,27 @@ impl Dots for Avx2<'_> {
     }
 }
 
-/// How far ahead of the block being summed its records are prefetched, in bytes, at least
-/// (the next block, where blocks are longer).
+/// How far ahead of the block being summed a short block's records are prefetched, in
+/// bytes; blocks longer than this prefetch the next block.
 const PREFETCH_AHEAD: usize = 2048;
+
+/// A hint to fetch the cache line of `bytes[at]` (past the end too: it never faults).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn prefetch(bytes: &[u8], at: usize) {
+    // `wrapping_add` keeps the address computation defined past the end.
+    let p = bytes.as_ptr().wrapping_add(at).cast();
+    // SAFETY: a prefetch is a hint and never faults. An unsafe fn on older Rust (the
+    // MSRV).
+    #[allow(unused_unsafe)]
+    unsafe {
+        _mm_prefetch::<_MM_HINT_T0>(p)
+    };
+}
 
 /// Adds to `acc[k]` the pair products of `chunks` 16-byte steps of `query` and of the
 /// code at `base + k·stride` in `bytes`; `C`, where not 0, is `chunks` as a constant.
+/// `spread`: prefetch the next block's lines as this block's are read.
 ///
 /// # Safety
 /// `chunks · 16 ≤ query.len()`, and `base + k·stride + chunks · 16 ≤ bytes.len()` for
@@ -71,11 +86,17 @@ unsafe fn sum<const C: usize>(
     base: usize,
     stride: usize,
     chunks: usize,
+    spread: bool,
     acc: &mut [__m256i; BLOCK],
 ) {
     let chunks = if C == 0 { chunks } else { C };
     for c in 0..chunks {
         let off = c * 16;
+        if spread && off % 64 == 0 {
+            for k in 0..BLOCK {
+                prefetch(bytes, base + (BLOCK + k) * stride + off);
+            }
+        }
         // SAFETY: `off + 16 ≤ query.len()` (the caller's contract).
         let q = unsafe { _mm_loadu_si128(query.as_ptr().add(off).cast()) };
         let q = _mm256_cvtepi8_epi16(q);
@@ -117,17 +138,15 @@ fn dots8(
     }
     let base = first * stride + entry_offset::CODE;
     let span = BLOCK * stride;
-    let ahead = first * stride + span.max(PREFETCH_AHEAD);
-    for line in (0..span).step_by(64) {
-        let at = bytes.as_ptr().wrapping_add(ahead + line).cast();
-        // SAFETY: a prefetch is a hint and never faults, past the end too (`wrapping_add`
-        // keeps the address computation defined). An unsafe fn on older Rust (the MSRV).
-        #[allow(unused_unsafe)]
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(at)
-        };
-    }
     let chunks = n / 16;
+    // Short blocks: the whole block PREFETCH_AHEAD bytes on, now. Long ones: each line of
+    // the next block as the same line of this one is read (`sum`), spread out.
+    let spread = span > PREFETCH_AHEAD;
+    if !spread {
+        for line in (0..span).step_by(64) {
+            prefetch(bytes, first * stride + PREFETCH_AHEAD + line);
+        }
+    }
     let mut acc = [_mm256_setzero_si256(); BLOCK];
     // SAFETY (of the three calls): `chunks · 16 ≤ n = query.len()`, and record
     // `first + k`'s code is bytes `base + k·stride ..` `+ n` of `bytes`, inside it
@@ -136,9 +155,9 @@ fn dots8(
     unsafe {
         // The short codes of the flash format's PCA tables, unrolled.
         match chunks {
-            2 => sum::<2>(query, bytes, base, stride, 2, &mut acc),
-            4 => sum::<4>(query, bytes, base, stride, 4, &mut acc),
-            _ => sum::<0>(query, bytes, base, stride, chunks, &mut acc),
+            2 => sum::<2>(query, bytes, base, stride, 2, spread, &mut acc),
+            4 => sum::<4>(query, bytes, base, stride, 4, spread, &mut acc),
+            _ => sum::<0>(query, bytes, base, stride, chunks, spread, &mut acc),
         }
     }
     // Eight vectors of eight partial sums -> one vector of eight totals.
