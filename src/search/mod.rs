@@ -8,7 +8,6 @@
 //! A query code is made from a raw descriptor by [`prepare_query`] (no allocation; the
 //! table's codec decides how: Int8 quantizes the descriptor, PcaInt8 projects it first),
 //! or on the host by [`QueryBuf::prepare`] (feature `std`).
-
 //!
 //! The scan reads a [`TableView`](crate::table::TableView)'s records raw (they were
 //! validated once by `parse`): no per-entry decoding, tile id and position read only for
@@ -48,7 +47,7 @@ pub struct Match {
 pub type TopK<const K: usize> = heapless::Vec<Match, K>;
 
 /// Restricts a search to tiles within `radius_m` metres of `centre` — e.g. around the
-/// position a tracker predicts. Distances use a [`LocalFrame`] about the centre.
+/// position a tracker predicts. Distances use a [`LocalFrame`](crate::geo::LocalFrame) about the centre.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct GeoWindow {
