@@ -268,10 +268,18 @@ mod tests {
                 .eval(&EvalContext::out_of_plan(), tvec!(x3.clone().into()))
                 .unwrap();
             assert_eq!(b[0].shape().len(), 3);
-            let (a, b) = (
-                a[0].as_slice::<f32>().unwrap(),
-                b[0].as_slice::<f32>().unwrap(),
-            );
+            let a: Vec<f32> = a[0]
+                .to_plain_array_view::<f32>()
+                .unwrap()
+                .iter()
+                .copied()
+                .collect();
+            let b: Vec<f32> = b[0]
+                .to_plain_array_view::<f32>()
+                .unwrap()
+                .iter()
+                .copied()
+                .collect();
             assert_eq!(a, b);
             let fact = f32::fact(x3.shape());
             assert!(op(channels_last).unbatched().output_facts(&[&fact]).is_ok());
