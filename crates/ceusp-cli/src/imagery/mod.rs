@@ -28,6 +28,7 @@ pub use geotiff::{GeoTiff, GeoTiffTags};
 pub use grid::{plan_grid, Area, GridPlan, PlannedTile};
 pub use region::{
     merge_tables, plan_region, ImageryId, Manifest, ProjectionRef, Region, RegionSpec, ShardCell,
+    MANIFEST_FORMAT, PROJECTION_SAMPLE,
 };
 pub use source::{Affine, Georef, Imagery, PixelRect, Window};
 pub use table::{imagery_table, plan_table, ImageryTableSpec};
