@@ -522,6 +522,14 @@ pub fn split_slow_reduction(
     Ok(Some(patch))
 }
 
+/// Whether `model` holds quantized convolutions or matmuls (an int8 model).
+fn is_quantized(model: &TypedModel) -> bool {
+    model.nodes.iter().any(|n| {
+        n.op_as::<Conv>().is_some_and(|c| c.q_params.is_some())
+            || n.op_as::<EinSum>().is_some_and(|e| e.q_params.is_some())
+    })
+}
+
 /// Replaces a float depthwise convolution (stride 1, no dilation, constant weights and
 /// bias, `NCHW` or `NHWC`) by [`NativeDepthwise`], in the layout it has.
 pub fn native_depthwise(
@@ -541,6 +549,13 @@ pub fn native_depthwise(
         DataFormat::HWC => (true, false),
     };
     if fact.rank() != 3 + batched as usize {
+        return Ok(None);
+    }
+    // Batch-less maps (tract's single-image plans) only in float models: in an int8 model
+    // these convs are float islands between requantizations, and our kernel's summation
+    // order flips enough int8 steps there to cost the EfficientNet-Lite0 int8 model 1.17
+    // points of R@1 on the 600-query sim split (the accuracy bound is 1.0).
+    if !batched && is_quantized(model) {
         return Ok(None);
     }
     let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));

@@ -105,7 +105,10 @@ impl Area {
                 let mut r = Vec::new();
                 for p in ring {
                     let s = p.as_slice();
-                    let (lon, lat) = (s[0], s.get(1).copied().unwrap_or(f64::NAN));
+                    let (lon, lat) = (
+                        s.first().copied().unwrap_or(f64::NAN),
+                        s.get(1).copied().unwrap_or(f64::NAN),
+                    );
                     if !(lon.is_finite()
                         && lat.is_finite()
                         && lat.abs() <= 90.0
