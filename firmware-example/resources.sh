@@ -32,6 +32,7 @@ Instruction counts come from QEMU's \`-icount shift=0\` clock read through SysTi
 | min / max | $(field instructions_per_query_min) / $(field instructions_per_query_max) |
 | per tile (mean) | $(( $(field instructions_per_query_mean) / $(field tiles) )) |
 | per code byte (mean) | $(python3 -c "import json; d=json.load(open('$json')); print(f\"{d['instructions_per_query_mean'] / (d['tiles'] * d['dim']):.2f}\")") |
+| windowed query (a 120 m window about the frame; $(field windowed_queries) queries), mean | $(field instructions_per_windowed_query_mean) |
 | boot: full table check (CRC-32 + every field) | $(field boot_check_instructions) |
 MD
 if [ -n "$pjson" ] && [ -f "$pjson" ]; then
@@ -55,5 +56,6 @@ QEMU test \`firmware_searches_a_compact_10k_tile_table_bit_for_bit\`.
 | per tile / per code byte | $(( $(pfield pre_projected_mean) / ptiles )) / $(python3 -c "print(f'{$(pfield pre_projected_mean) / ($ptiles * 64):.2f}')") |
 | full-table query, 2560-d code projected on the board (64 × 2560 projection + scan) | $(pfield projected_on_board_mean) instructions |
 | of which the projection (difference) | $(( $(pfield projected_on_board_mean) - $(pfield pre_projected_mean) )) instructions |
+| windowed query (120 m window), 2560-d code projected on the board, mean | $(pfield windowed_projected_on_board_mean) instructions |
 MD
 fi

@@ -224,7 +224,7 @@ fn firmware_fixes_equal_host_fixes_bit_for_bit() {
     let log = std::env::temp_dir().join("ceusp-fw-good.defmt");
     let mut qemu = Qemu::boot(&elf, &log);
     let (mut answered, mut malformed, mut statuses) = (0, 0u32, std::collections::BTreeMap::new());
-    let mut full_table_seqs = Vec::new();
+    let (mut full_table_seqs, mut windowed_seqs) = (Vec::new(), Vec::new());
     for f in session(&recorded(&table_path), reference) {
         match f {
             SessionFrame::Malformed { frame, what } => {
@@ -254,8 +254,12 @@ fn firmware_fixes_equal_host_fixes_bit_for_bit() {
                     "query {seq}: firmware {report:?} != host {want:?}"
                 );
                 *statuses.entry(format!("{:?}", report.status)).or_insert(0) += 1;
-                if window.is_none() && report.status == FixStatus::Ok {
-                    full_table_seqs.push(seq);
+                if report.status == FixStatus::Ok {
+                    if window.is_none() {
+                        full_table_seqs.push(seq);
+                    } else {
+                        windowed_seqs.push(seq);
+                    }
                 }
                 answered += 1;
             }
@@ -286,6 +290,7 @@ fn firmware_fixes_equal_host_fixes_bit_for_bit() {
     report_costs(
         &text,
         &full_table_seqs,
+        &windowed_seqs,
         table_len(&table),
         answered,
         malformed,
@@ -295,7 +300,14 @@ fn firmware_fixes_equal_host_fixes_bit_for_bit() {
 /// Prints (and with `CEUSP_FW_REPORT` set, writes as JSON) the firmware's measured costs,
 /// read from its defmt log: instructions per full-table query, the boot-time table check,
 /// and the stack high-water mark.
-fn report_costs(log: &str, full_table_seqs: &[u16], tiles: usize, answered: usize, malformed: u32) {
+fn report_costs(
+    log: &str,
+    full_table_seqs: &[u16],
+    windowed_seqs: &[u16],
+    tiles: usize,
+    answered: usize,
+    malformed: u32,
+) {
     let number_before = |line: &str, unit: &str| -> Option<u64> {
         let head = &line[..line.find(unit)?];
         head.rsplit(' ').find(|w| !w.is_empty())?.parse().ok()
@@ -319,6 +331,8 @@ fn report_costs(log: &str, full_table_seqs: &[u16], tiles: usize, answered: usiz
         return;
     }
     let mean = costs.iter().sum::<u64>() / costs.len() as u64;
+    let windowed = query_costs(log, windowed_seqs);
+    let windowed_mean = windowed.iter().sum::<u64>() / windowed.len().max(1) as u64;
     println!(
         "firmware: {answered} queries answered bit-identically to the host, {malformed} malformed frames dropped; \
          full-table query over {tiles} tiles × 2560-d: mean {mean} instructions over {} queries (QEMU icount, ±40); \
@@ -331,12 +345,13 @@ fn report_costs(log: &str, full_table_seqs: &[u16], tiles: usize, answered: usiz
         let json = format!(
             "{{\"tiles\": {tiles}, \"dim\": 2560, \"full_table_queries\": {}, \"instructions_per_query_mean\": {mean}, \
              \"instructions_per_query_min\": {}, \"instructions_per_query_max\": {}, \"boot_check_instructions\": {}, \
-             \"stack_high_water_bytes\": {}}}\n",
+             \"stack_high_water_bytes\": {}, \"windowed_queries\": {}, \"instructions_per_windowed_query_mean\": {windowed_mean}}}\n",
             costs.len(),
             costs.iter().min().unwrap(),
             costs.iter().max().unwrap(),
             boot.unwrap_or(0),
-            stack.unwrap_or(0)
+            stack.unwrap_or(0),
+            windowed.len()
         );
         std::fs::write(path, json).unwrap();
     }
@@ -441,6 +456,7 @@ fn firmware_searches_a_compact_10k_tile_table_bit_for_bit() {
     let log = std::env::temp_dir().join("ceusp-fw-pcaw.defmt");
     let mut qemu = Qemu::boot(&elf, &log);
     let mut on_board = std::collections::BTreeMap::new();
+    let mut windowed_seqs = Vec::new();
     let mut statuses = std::collections::BTreeMap::new();
     for f in session(&queries, reference) {
         match f {
@@ -470,6 +486,8 @@ fn firmware_searches_a_compact_10k_tile_table_bit_for_bit() {
                 *statuses.entry(format!("{:?}", report.status)).or_insert(0) += 1;
                 if window.is_none() && report.status == FixStatus::Ok {
                     on_board.insert(seq, report);
+                } else if report.status == FixStatus::Ok {
+                    windowed_seqs.push(seq);
                 }
             }
         }
@@ -519,6 +537,7 @@ fn firmware_searches_a_compact_10k_tile_table_bit_for_bit() {
         query_costs(&text, &board_seqs),
         query_costs(&text, &pre_seqs),
     );
+    let windowed = query_costs(&text, &windowed_seqs);
     if board.is_empty() || pre.is_empty() {
         println!("(no decoded defmt log: install defmt-print for the cost figures)");
         return;
@@ -547,13 +566,14 @@ fn firmware_searches_a_compact_10k_tile_table_bit_for_bit() {
     if let Some(path) = std::env::var_os("CEUSP_FW_REPORT_PCAW") {
         let json = format!(
             "{{\"tiles\": {}, \"code_bytes\": 64, \"image_bytes\": {}, \"projected_on_board_mean\": {}, \
-             \"pre_projected_mean\": {}, \"pre_projected_min\": {}, \"pre_projected_max\": {}, \"stack_high_water_bytes\": {stack}}}\n",
+             \"pre_projected_mean\": {}, \"pre_projected_min\": {}, \"pre_projected_max\": {}, \"stack_high_water_bytes\": {stack}, \"windowed_projected_on_board_mean\": {}}}\n",
             table.len(),
             image.len(),
             mean(&board),
             mean(&pre),
             pre.iter().min().unwrap(),
-            pre.iter().max().unwrap()
+            pre.iter().max().unwrap(),
+            windowed.iter().sum::<u64>() / windowed.len().max(1) as u64
         );
         std::fs::write(path, json).unwrap();
     }
