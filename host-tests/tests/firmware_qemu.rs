@@ -308,24 +308,9 @@ fn report_costs(
     answered: usize,
     malformed: u32,
 ) {
-    let number_before = |line: &str, unit: &str| -> Option<u64> {
-        let head = &line[..line.find(unit)?];
-        head.rsplit(' ').find(|w| !w.is_empty())?.parse().ok()
-    };
-    let mut costs = Vec::new();
-    let (mut boot, mut stack) = (None, None);
-    for line in log.lines() {
-        if line.contains("table ok") {
-            boot = number_before(line, " instructions");
-        } else if line.contains("stack high-water") {
-            stack = number_before(line, " bytes");
-        } else if let Some(rest) = line.split("query ").nth(1) {
-            let seq: Option<u16> = rest.split(':').next().and_then(|s| s.parse().ok());
-            if seq.is_some_and(|s| full_table_seqs.contains(&s)) && line.contains("score") {
-                costs.extend(number_before(line, " instructions"));
-            }
-        }
-    }
+    let costs = query_costs(log, full_table_seqs);
+    let boot = logged_number(log, "table ok", " instructions");
+    let stack = logged_number(log, "stack high-water", " bytes");
     if costs.is_empty() {
         println!("(no decoded defmt log: install defmt-print for the cost figures)");
         return;
@@ -422,7 +407,20 @@ fn host_project(table: &TableView<'_>, codes: &[i8], scale: f32) -> (Vec<i8>, f3
     (q.codes().to_vec(), q.scale())
 }
 
-/// Instructions of the queries `seqs` (full-table, answered with a fix), from the log.
+/// The number just before `unit` in a log line (`… 852398 instructions`).
+fn number_before(line: &str, unit: &str) -> Option<u64> {
+    let head = &line[..line.find(unit)?];
+    head.rsplit(' ').find(|w| !w.is_empty())?.parse().ok()
+}
+
+/// The number before `unit` on the first log line that contains `marker`.
+fn logged_number(log: &str, marker: &str, unit: &str) -> Option<u64> {
+    log.lines()
+        .find(|l| l.contains(marker))
+        .and_then(|l| number_before(l, unit))
+}
+
+/// Instructions of the queries `seqs` (answered with a fix), from the log.
 fn query_costs(log: &str, seqs: &[u16]) -> Vec<u64> {
     log.lines()
         .filter_map(|line| {
@@ -431,8 +429,7 @@ fn query_costs(log: &str, seqs: &[u16]) -> Vec<u64> {
             if !(seqs.contains(&seq) && line.contains("score")) {
                 return None;
             }
-            let head = &line[..line.find(" instructions")?];
-            head.rsplit(' ').find(|w| !w.is_empty())?.parse().ok()
+            number_before(line, " instructions")
         })
         .collect()
 }
@@ -543,17 +540,7 @@ fn firmware_searches_a_compact_10k_tile_table_bit_for_bit() {
         return;
     }
     let mean = |v: &[u64]| v.iter().sum::<u64>() / v.len() as u64;
-    let stack = text
-        .lines()
-        .find(|l| l.contains("stack high-water"))
-        .and_then(|l| {
-            l[..l.find(" bytes")?]
-                .rsplit(' ')
-                .next()?
-                .parse::<u64>()
-                .ok()
-        })
-        .unwrap_or(0);
+    let stack = logged_number(&text, "stack high-water", " bytes").unwrap_or(0);
     println!(
         "compact table: {} tiles × 64 B; full-table query projected on the board {} instructions (mean of {}), \
          projected on the companion {} (mean of {}); stack high-water {stack} bytes",
