@@ -44,16 +44,7 @@ fn scan_entries<G: Gallery + ?Sized, D: Dots, const K: usize>(
         let dot = dots.one(e.codes);
         let score = dot as f32 * e.scale * q_scale;
         if beats_kth(&top, score) {
-            insert(
-                &mut top,
-                Match {
-                    index: i as u32,
-                    tile_id: e.tile_id,
-                    position: e.position,
-                    score,
-                    dot,
-                },
-            );
+            insert(&mut top, hit(i, &e, dot, score));
         }
     }
     top
@@ -150,16 +141,19 @@ fn offer<const K: usize>(
 #[inline(always)]
 fn enter<const K: usize>(top: &mut TopK<K>, records: &Records<'_>, i: usize, dot: i32, score: f32) {
     if let Some(e) = records.entry(i) {
-        insert(
-            top,
-            Match {
-                index: i as u32,
-                tile_id: e.tile_id,
-                position: e.position,
-                score,
-                dot,
-            },
-        );
+        insert(top, hit(i, &e, dot, score));
+    }
+}
+
+/// Entry `i` as a search hit.
+#[inline(always)]
+fn hit(i: usize, e: &crate::table::EntryRef<'_>, dot: i32, score: f32) -> Match {
+    Match {
+        index: i as u32,
+        tile_id: e.tile_id,
+        position: e.position,
+        score,
+        dot,
     }
 }
 

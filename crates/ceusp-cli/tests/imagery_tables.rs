@@ -142,6 +142,32 @@ fn write_geotiff(
     img.write_data(rgb).unwrap();
 }
 
+/// A plain and a marked `side`² GeoTIFF (`DIR/NAME.tif`, `DIR/NAME-marked.tif`) of the
+/// sim area in `crs`, north-up, corner `(x0, y0)` and pixel size `(sx, sy)` in map units.
+fn geotiff_pair(
+    dir: &Path,
+    name: &str,
+    crs: &Crs,
+    epsg: u16,
+    (x0, y0): (f64, f64),
+    (sx, sy): (f64, f64),
+    side: u32,
+) -> (PathBuf, PathBuf) {
+    let pts = pixel_points(crs, x0, y0, sx, -sy, side, side);
+    let (plain, marked) = paint(&pts);
+    let tags = vec![
+        (Tag::ModelPixelScaleTag, vec![sx, sy, 0.0]),
+        (Tag::ModelTiepointTag, vec![0.0, 0.0, 0.0, x0, y0, 0.0]),
+    ];
+    let paths = (
+        dir.join(format!("{name}.tif")),
+        dir.join(format!("{name}-marked.tif")),
+    );
+    write_geotiff(&paths.0, side, side, &plain, &tags, Some(geokeys(epsg)));
+    write_geotiff(&paths.1, side, side, &marked, &tags, Some(geokeys(epsg)));
+    paths
+}
+
 /// The fixtures, written once: `(dir, [(name, plain, marked)])`, each plain/marked a
 /// GeoTIFF path or an XYZ folder.
 struct Fixtures {
@@ -164,58 +190,16 @@ fn fixtures() -> &'static Fixtures {
         let utm = Crs::from_epsg(32651).unwrap();
         let (e0, n0) = utm.from_geo(o.lat_deg(), o.lon_deg()).unwrap();
         let (x0, y0) = ((e0 - HALF_M).round(), (n0 + HALF_M).round());
-        let pts = pixel_points(&utm, x0, y0, GSD_M, -GSD_M, side, side);
-        let (plain, marked) = paint(&pts);
-        let tags = |x0: f64, y0: f64, sx: f64, sy: f64| {
-            vec![
-                (Tag::ModelPixelScaleTag, vec![sx, sy, 0.0]),
-                (Tag::ModelTiepointTag, vec![0.0, 0.0, 0.0, x0, y0, 0.0]),
-            ]
-        };
-        let utm_paths = (dir.join("utm.tif"), dir.join("utm-marked.tif"));
-        write_geotiff(
-            &utm_paths.0,
-            side,
-            side,
-            &plain,
-            &tags(x0, y0, GSD_M, GSD_M),
-            Some(geokeys(32651)),
-        );
-        write_geotiff(
-            &utm_paths.1,
-            side,
-            side,
-            &marked,
-            &tags(x0, y0, GSD_M, GSD_M),
-            Some(geokeys(32651)),
-        );
+        let utm_paths = geotiff_pair(&dir, "utm", &utm, 32651, (x0, y0), (GSD_M, GSD_M), side);
 
         // EPSG:4326 with non-square pixels in metres (5e-6° × 4.5e-6°).
         let geo = Crs::from_epsg(4326).unwrap();
         let (sx, sy) = (5e-6, 4.5e-6);
-        let (gx0, gy0) = (
+        let corner = (
             o.lon_deg() - side as f64 / 2.0 * sx,
             o.lat_deg() + side as f64 / 2.0 * sy,
         );
-        let pts = pixel_points(&geo, gx0, gy0, sx, -sy, side, side);
-        let (plain, marked) = paint(&pts);
-        let geo_paths = (dir.join("geo.tif"), dir.join("geo-marked.tif"));
-        write_geotiff(
-            &geo_paths.0,
-            side,
-            side,
-            &plain,
-            &tags(gx0, gy0, sx, sy),
-            Some(geokeys(4326)),
-        );
-        write_geotiff(
-            &geo_paths.1,
-            side,
-            side,
-            &marked,
-            &tags(gx0, gy0, sx, sy),
-            Some(geokeys(4326)),
-        );
+        let geo_paths = geotiff_pair(&dir, "geo", &geo, 4326, corner, (sx, sy), side);
 
         // XYZ tiles, 256 px, from the slippy-map formulas (independent of the CRS code).
         let n = (1u64 << ZOOM) as f64 * 256.0;
