@@ -14,6 +14,9 @@ cosine of each runtime's descriptors against onnxruntime f32, and R@1 on a sim s
 - ncnn through pnnx: f32 (its int8 needs ``ncnn2table``/``ncnn2int8``, which the pip wheel
   does not ship).
 
+onnx2tf gets the model with its one 5-D stack rewritten as Adds (``unstacked_sum``, checked
+against the original with onnxruntime): it mis-converts the stack.
+
 Every int8 recipe is calibrated on the same images: the first ``--calib`` gallery tiles of
 the split. A fast runtime that loses accuracy shows it in the same row.
 """
@@ -126,9 +129,76 @@ def openvino_runner(f32: Path, calib: list[np.ndarray] | None):
     return build
 
 
+def unstacked_sum(src: Path, dst: Path, x: np.ndarray) -> Path:
+    """``src`` with ReduceSum(Concat(Unsqueeze(a, 0), Unsqueeze(b, 0), ...), axis 0) as a + b + ...
+
+    The RCA sums its four branch maps that way, through a [4, N, 320, 7, 7] stack. onnx2tf
+    takes a 5-D tensor for NCDHW and transposes it to NDHWC (head 0's Gemm then sees
+    [320, 7]: "Dimensions must be equal, but are 7 and 320"); pnnx maps it to a 5-D ncnn
+    Reshape, beyond ncnn's 4-D Mat (head 0 garbage). Same sum, so the rewrite is checked
+    against the original on ``x`` with onnxruntime.
+    """
+    import onnx
+    from onnx import helper, numpy_helper
+
+    if dst.exists():
+        return dst
+    m = onnx.load(str(src))
+    g = m.graph
+    prod = {o: n for n in g.node for o in n.output}
+    consts = {i.name: numpy_helper.to_array(i) for i in g.initializer}
+    consts.update({n.output[0]: numpy_helper.to_array(n.attribute[0].t) for n in g.node if n.op_type == "Constant"})
+    uses: dict[str, int] = {}
+    for n in g.node:
+        for i in n.input:
+            uses[i] = uses.get(i, 0) + 1
+
+    def attr(n, name, default=None):
+        return next((helper.get_attribute_value(a) for a in n.attribute if a.name == name), default)
+
+    def axes(n):  # Unsqueeze's and ReduceSum's: an attribute before opset 13, an input from 13 on
+        a = attr(n, "axes")
+        if a is None and len(n.input) > 1 and n.input[1] in consts:
+            a = consts[n.input[1]]
+        return None if a is None else [int(v) for v in np.ravel(a)]
+
+    swap: dict[int, list] = {}
+    for n in g.node:
+        cat = prod.get(n.input[0]) if n.input else None
+        if n.op_type != "ReduceSum" or attr(n, "keepdims", 1) != 0 or axes(n) != [0] or cat is None \
+                or cat.op_type != "Concat" or attr(cat, "axis") != 0 or uses[cat.output[0]] != 1:
+            continue
+        ups = [prod.get(i) for i in cat.input]
+        if not all(u is not None and u.op_type == "Unsqueeze" and axes(u) == [0] and uses[u.output[0]] == 1
+                   for u in ups):
+            continue
+        acc, adds = ups[0].input[0], []
+        for k, u in enumerate(ups[1:], 1):
+            out = n.output[0] if k == len(ups) - 1 else f"{n.output[0]}/add{k}"
+            adds.append(helper.make_node("Add", [acc, u.input[0]], [out], name=f"{n.name}/add{k}"))
+            acc = out
+        swap[id(n)] = adds
+        swap.update({id(d): [] for d in (cat, *ups)})
+    if not swap:
+        raise RuntimeError("no Unsqueeze/Concat/ReduceSum stack to rewrite")
+    nodes = [r for n in g.node for r in swap.get(id(n), [n])]
+    used = {i for n in nodes for i in n.input}
+    nodes = [n for n in nodes if n.op_type != "Constant" or n.output[0] in used]
+    del g.node[:]
+    g.node.extend(nodes)
+    onnx.checker.check_model(m)
+    tmp = dst.with_suffix(".tmp")
+    onnx.save(m, str(tmp))
+    ya, yb = ort_runner(src)(1)(x), ort_runner(tmp)(1)(x)
+    if not np.abs(ya - yb).max() <= 1e-5:
+        raise RuntimeError(f"rewrite changed the descriptor by {np.abs(ya - yb).max():.2e}")
+    tmp.rename(dst)
+    return dst
+
+
 def litert_models(f32: Path, work: Path, calib: list[np.ndarray]) -> tuple[Path, Path]:
     """onnx2tf → SavedModel (+ its float32 .tflite); full-integer int8 by TFLiteConverter."""
-    tfdir = work / "tf"
+    tfdir = work / "litert"
     if not (tfdir / "saved_model.pb").exists():
         r = subprocess.run([sys.executable, "-m", "onnx2tf", "-i", str(f32), "-o", str(tfdir), "-osd", "-n"],
                            capture_output=True, text=True)
@@ -136,7 +206,7 @@ def litert_models(f32: Path, work: Path, calib: list[np.ndarray]) -> tuple[Path,
             errors = [l.strip() for l in (r.stderr + r.stdout).splitlines() if "Error" in l]
             raise RuntimeError("onnx2tf: " + (errors[-1] if errors else f"exit {r.returncode}"))
     f32_tfl = next(tfdir.glob("*_float32.tflite"))
-    int8_tfl = work / "litert_int8.tflite"
+    int8_tfl = tfdir / "int8.tflite"
     if not int8_tfl.exists():
         import tensorflow as tf
 
@@ -148,6 +218,19 @@ def litert_models(f32: Path, work: Path, calib: list[np.ndarray]) -> tuple[Path,
         conv.inference_output_type = tf.float32
         int8_tfl.write_bytes(conv.convert())
     return f32_tfl, int8_tfl
+
+
+def float_ops(path: Path) -> str:
+    """The ops TFLiteConverter left in float (no int8 kernel), e.g. "SQRT×5": the int8 row's fine print."""
+    from collections import Counter
+
+    from ai_edge_litert.interpreter import Interpreter
+
+    it = Interpreter(model_path=str(path))
+    f32 = {t["index"] for t in it.get_tensor_details() if t["dtype"] == np.float32}
+    ops = Counter(o["op_name"] for o in it._get_ops_details()
+                  if o["op_name"] not in ("QUANTIZE", "SHAPE") and any(i in f32 for i in o["inputs"]))
+    return ", ".join(f"{k}×{v}" for k, v in sorted(ops.items())) or "none"
 
 
 def litert_runner(path: Path):
@@ -245,7 +328,8 @@ def main() -> None:
     ap.add_argument("--calib", type=int, default=64)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--runs", type=int, default=20)
-    ap.add_argument("--only", default="", help="comma-separated runner names (default: all)")
+    ap.add_argument("--only", default="", help="comma-separated runner names, `tract` for its rows (default: all; "
+                    "ort_f32, the reference, always runs)")
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
     load_start = os.getloadavg()[0]
@@ -259,8 +343,11 @@ def main() -> None:
     runners: dict[str, tuple[str, str, object]] = {}
     notes: list[str] = []
 
+    def wanted(key):
+        return not a.only or key == "ort_f32" or key in a.only.split(",")
+
     def add(key, runtime, precision, make):
-        if a.only and key not in a.only.split(","):
+        if not wanted(key):
             return
         try:
             runners[key] = (runtime, precision, make())
@@ -282,11 +369,16 @@ def main() -> None:
         ovv = "?"
     add("ov_f32", f"OpenVINO {ovv}", "f32", lambda: openvino_runner(a.f32, None))
     add("ov_int8", f"OpenVINO {ovv}", "int8 (NNCF)", lambda: openvino_runner(a.f32, calib))
-    tfl = {}
+    tfl, peer = {}, {}
+
+    def peer_onnx():  # the f32 model as onnx2tf and pnnx can take it
+        if not peer:
+            peer["m"] = unstacked_sum(a.f32, a.work / f"{a.f32.stem}.peer.onnx", x0)
+        return peer["m"]
 
     def tfl_model(i):
         if not tfl:
-            tfl["m"] = litert_models(a.f32, a.work, calib)
+            tfl["m"] = litert_models(peer_onnx(), a.work, calib)
         return tfl["m"][i]
 
     try:
@@ -297,6 +389,8 @@ def main() -> None:
         ltv = "?"
     add("litert_f32", f"LiteRT {ltv} (XNNPACK)", "f32", lambda: litert_runner(tfl_model(0)))
     add("litert_int8", f"LiteRT {ltv} (XNNPACK)", "int8 (full-integer)", lambda: litert_runner(tfl_model(1)))
+    if "litert_int8" in runners:
+        notes.append(f"LiteRT {ltv} int8: ops the converter left in float: {float_ops(tfl_model(1))}")
     try:
         import ncnn
 
@@ -320,7 +414,7 @@ def main() -> None:
     for key, (q, g) in desc.items():
         cos = np.sum(centred(np.concatenate([q, g]), mean) * centred(np.concatenate([ref_q, ref_g]), mean), axis=1)
         acc[key] = (float(cos.mean()), float(cos.min()), r1(q, ql, g, gl))
-    tract = tract_r1(a.ceusp, a.split, a.f32, a.int8)
+    tract = tract_r1(a.ceusp, a.split, a.f32, a.int8) if wanted("tract") else {}
 
     # Latency: interleaved rounds, each runner in turn, 1 thread and all cores.
     lat: dict[tuple[str, int], list[float]] = {}
@@ -337,7 +431,7 @@ def main() -> None:
                     run(x0)
                     ts.append((time.perf_counter() - t) * 1e3)
                 lat.setdefault((k, threads), []).append(statistics.median(ts))
-            for prec, m in (("f32", a.f32), ("int8", a.int8)):
+            for prec, m in (("f32", a.f32), ("int8", a.int8)) if wanted("tract") else ():
                 lat.setdefault((f"tract_{prec}", threads), []).append(
                     tract_latency(a.ceusp, m, bench_png, threads, a.runs))
             print(f"round {rnd + 1}/{a.rounds}, {threads} thread(s)", file=sys.stderr)
@@ -361,6 +455,7 @@ def main() -> None:
         pass
     load_end = os.getloadavg()[0]
     rows = [("tract_f32", "tract (ceusp)", "f32"), ("tract_int8", "tract (ceusp)", "int8 (our file)")]
+    rows = rows if wanted("tract") else []
     rows += [(k, rt, p) for k, (rt, p, _) in runners.items()]
     names = {"tract_f32": "f32 model · f32 descriptors", "tract_int8": "int8 model · f32 descriptors"}
     t_r1 = {k: next((c["recall"][0][1] for c in tract.get("configs", []) if c["name"] == n), None)
