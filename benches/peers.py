@@ -14,8 +14,8 @@ cosine of each runtime's descriptors against onnxruntime f32, and R@1 on a sim s
 - ncnn through pnnx: f32 (its int8 needs ``ncnn2table``/``ncnn2int8``, which the pip wheel
   does not ship).
 
-onnx2tf gets the model with its one 5-D stack rewritten as Adds (``unstacked_sum``, checked
-against the original with onnxruntime): it mis-converts the stack.
+onnx2tf and pnnx get the model with its one 5-D stack rewritten as Adds (``unstacked_sum``,
+checked against the original with onnxruntime): both mis-convert the stack.
 
 Every int8 recipe is calibrated on the same images: the first ``--calib`` gallery tiles of
 the split. A fast runtime that loses accuracy shows it in the same row.
@@ -253,6 +253,7 @@ def litert_runner(path: Path):
 
 
 def ncnn_runner(f32: Path, work: Path):
+    """pnnx with fp16=0 (its default stores the weights as fp16) and fp16 kernels off: an f32 row."""
     import importlib.util
 
     import ncnn
@@ -263,25 +264,30 @@ def ncnn_runner(f32: Path, work: Path):
     if spec is None or not spec.submodule_search_locations:
         raise RuntimeError("pnnx is not installed")
     pnnx_bin = Path(list(spec.submodule_search_locations)[0]) / "pnnx"
-    dst = work / "ncnn" / f32.name
+    dst = (work / "ncnn" / f32.name).resolve()
     dst.parent.mkdir(parents=True, exist_ok=True)
     if not dst.exists():
         dst.write_bytes(f32.read_bytes())
     param = dst.with_suffix(".ncnn.param")
     if not param.exists():
-        subprocess.run([str(pnnx_bin), str(dst), "inputshape=[1,3,224,224]"], check=True,
+        subprocess.run([str(pnnx_bin), str(dst), "inputshape=[1,3,224,224]", "fp16=0"], check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=dst.parent)
 
     def build(threads: int):
         net = ncnn.Net()
         net.opt.num_threads = threads
+        for k in ("use_fp16_packed", "use_fp16_storage", "use_fp16_arithmetic", "use_bf16_storage"):
+            setattr(net.opt, k, False)
         net.load_param(str(param))
         net.load_model(str(param.with_suffix(".bin")))
         iname, oname = net.input_names()[0], net.output_names()[0]
 
         def run(x):
+            # ncnn.Mat ignores numpy strides (load_split's images are transposed views) and
+            # does not own the buffer: a C-contiguous copy that outlives the extraction.
+            xc = np.ascontiguousarray(x[0])
             ex = net.create_extractor()
-            ex.input(iname, ncnn.Mat(x[0]).clone())
+            ex.input(iname, ncnn.Mat(xc))
             _, out = ex.extract(oname)
             return np.array(out).reshape(-1)
 
@@ -397,8 +403,10 @@ def main() -> None:
         ncv = ncnn.__version__
     except (ImportError, AttributeError):
         ncv = "?"
-    add("ncnn_f32", f"ncnn {ncv} (pnnx)", "f32", lambda: ncnn_runner(a.f32, a.work))
-    notes.append(f"ncnn {ncv} int8: not measured (its calibration tools ncnn2table/ncnn2int8 are not in the pip wheel)")
+    add("ncnn_f32", f"ncnn {ncv} (pnnx)", "f32", lambda: ncnn_runner(peer_onnx(), a.work))
+    notes.append(f"ncnn {ncv} int8: not measured (needs ncnn2table/ncnn2int8 from ncnn's tools/quantize: the pip "
+                 "wheel ships only the Python module, whose API has no calibration or model rewriting; pnnx has no "
+                 "int8 option; the PyPI sdist holds src/ and python/, no tools/)")
 
     # Accuracy: every runner's descriptors on the whole split, all cores.
     cores = os.cpu_count() or 1
