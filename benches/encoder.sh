@@ -4,7 +4,8 @@
 # and a ConvNeXt-T CEUSP at 256² (random weights, same export and int8 recipe), with
 # 1 thread and with all cores; tract both as we run it (our graph rewrites,
 # `ceusp_encoder::rewrite`) and stock (`--stock-tract`). Writes benches/ENCODER.md
-# (medians and ratios).
+# (medians and ratios, and the roofline: benches/peak.c's ceilings of one core against
+# the bundled model's work per operator class, benches/roofline.py).
 #
 #   bash benches/encoder.sh            # ~10 min on 2 cores once tract is built
 set -euo pipefail
@@ -17,6 +18,12 @@ mkdir -p "$out"
 bash models/setup.sh >/dev/null
 cargo build --release -q -p ceusp-cli --bin ceusp
 ceusp="$CARGO_TARGET_DIR/release/ceusp"
+# The physical limit: one core's peak f32 / int8 compute and streaming-read bandwidth
+# (benches/peak.c), measured first while the machine is idle; benches/roofline.py sets
+# the bundled model's work and its node-by-node profile against them at the end.
+gcc -O2 -march=native benches/peak.c -o "$out/peak"
+pin=""; command -v taskset >/dev/null && pin="taskset -c 0"
+$pin "$out/peak" > "$out/peak.json"
 if [ ! -f "$out/ceusp_convnext_t_256_int8.onnx" ]; then
   PYTHONPATH=models "$py" -m ceusp.bench --make-convnext-t "$out"
 fi
@@ -70,7 +77,7 @@ for prec in f32 int8; do
   for variant in ours stock; do
     flag=""; [ "$variant" = stock ] && flag="--stock-tract"
     "$ceusp" bench-encoder --model "models/bundled/ceusp_edge_$prec.onnx" --image "$out/bench_224.png" \
-      --runs 10 --profile $flag | sed "s/^{/{\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/profile.jsonl"
+      --runs 10 --profile --profile-nodes 100000 $flag | sed "s/^{/{\"precision\":\"$prec\",\"variant\":\"$variant\",/" >> "$out/profile.jsonl"
   done
 done
 "$py" - "$results" "$all" "$(lscpu | sed -n 's/^Model name: *//p')" "$out/profile.jsonl" "$out/rounds.jsonl" > benches/ENCODER.md <<'PY'
@@ -145,6 +152,8 @@ for p in prof:
           + "; ".join(f"{o[0]} ×{o[1]} {o[2]:.1f} ms" for o in ops[:8]) + "\n")
     kern = ", ".join(f"`{k}` ×{n}" for k, n in p["matmul_kernels"])
     print(f"matmul kernels: {kern}\n")
-print("Raw results (one JSON object per run series): `$CARGO_TARGET_DIR/encoder-bench/results.jsonl`, `profile.jsonl`.")
 PY
+"$py" benches/roofline.py "$out/peak.json" "$out/profile.jsonl" \
+  models/bundled/ceusp_edge_f32.onnx models/bundled/ceusp_edge_int8.onnx >> benches/ENCODER.md
+echo 'Raw results (one JSON object per run series): `$CARGO_TARGET_DIR/encoder-bench/results.jsonl`, `profile.jsonl`; the ceilings: `peak.json`.' >> benches/ENCODER.md
 cat benches/ENCODER.md
