@@ -3,10 +3,11 @@
 # frozen) -> pick the epoch on a proxy split -> export f32 ONNX -> int8 PTQ -> the
 # quantization report with the Rust pipeline (ceusp report) -> model cards.
 #
-#   bash models/train_bundled.sh DATA SELECT[:SELECT...] [EPOCHS]
+#   bash models/train_bundled.sh DATA[:DATA...] SELECT[:SELECT...] [EPOCHS]
 #
 # DATA is a dataset root in DenseUAV layout (the sim's output, or the real
-# DenseUAV). SELECT is the split the epoch is chosen on (several, `:`-separated: the
+# DenseUAV); several, `:`-separated, train one model on all of them (sim worlds
+# in different styles). SELECT is the split the epoch is chosen on (several, `:`-separated: the
 # mean R@1): not the training world and not a split you report. EPOCHS defaults to 10.
 # The bundled model's DATA, SELECTs and command: models/README.md ("The bundled model").
 # Re-running resumes the training run from its last.pt. Environment:
@@ -22,7 +23,10 @@ if [[ $# -lt 2 ]]; then
     exit 2
 fi
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-data="$(realpath "$1")"
+data_args=()
+IFS=: read -r -a datas <<< "$1"
+for d in "${datas[@]}"; do data_args+=(--data "$(realpath "$d")"); done
+data="$(realpath "${datas[0]}")"
 select_args=()
 IFS=: read -r -a selects <<< "$2"
 for s in "${selects[@]}"; do select_args+=(--data "$(realpath "$s")"); done
@@ -48,13 +52,13 @@ step() {
     "$@"
 }
 
-step "$py" -m ceusp.train --data "$data" --out "$run" --preset edge --epochs "$epochs" --fss-every 3 --keep-epochs \
+step "$py" -m ceusp.train "${data_args[@]}" --out "$run" --preset edge --epochs "$epochs" --fss-every 3 --keep-epochs \
     --no-final-eval --seed "$seed" --resume
 step "$py" -m ceusp.select "${select_args[@]}" --checkpoints "$run/epochs" --out "$run/select.json"
 best="$run/epochs/$("$py" -c 'import json,sys; print(json.load(open(sys.argv[1]))["best"])' "$run/select.json")"
 cp "$best" "$dest/${name}.head.pt"   # what ceusp.adapt starts from (RCA + heads; the backbone is the pip package's)
 step "$py" -m ceusp.export --checkpoint "$best" --out "$dest/${name}_f32.onnx"
-step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" --data "$data" --out "$dest/${name}_int8.onnx" \
+step "$py" -m ceusp.quantize --onnx "$dest/${name}_f32.onnx" "${data_args[@]}" --out "$dest/${name}_int8.onnx" \
     --report "$dest/${name}_int8.quant.json"
 # Test-split metrics through the shipped path: the Rust pipeline (tract, the core's
 # metrics), both models, exact and table codecs, in one run. (onnxruntime's int8 CPU

@@ -131,6 +131,31 @@ def load_dataset(root: str | Path, direction: str = "drone2sat") -> CrossViewDat
     return CrossViewDataset(root, layout, train, query, gallery, gps)
 
 
+def load_training_worlds(roots: list[Path]) -> CrossViewDataset:
+    """Several datasets as one training set: every root's training locations, each a class.
+
+    Sim variety: worlds rendered in different appearance styles train one model. Folder ids
+    are prefixed with the root's index (``w0_000123``) so classes never merge across roots,
+    and so are the GPS keys (render the worlds at different ``--origin``s, or GDS treats
+    places of different worlds as neighbours). One root is returned unchanged. The test
+    split is the first root's; GPS (and so GDS) is kept only when every root has it.
+    """
+    if not roots:
+        raise ValueError("no dataset root given")
+    sets = [load_dataset(r) for r in roots]
+    if len(sets) == 1:
+        return sets[0]
+    train: list[Location] = []
+    gps: dict[str, tuple[float, float]] = {}
+    for i, ds in enumerate(sets):
+        train += [Location(f"w{i}_{loc.id}", loc.drone, loc.satellite) for loc in ds.train]
+        gps.update({f"w{i}_{k}": v for k, v in ds.gps.items()})
+    layouts = {ds.layout for ds in sets}
+    layout = "denseuav" if layouts == {"denseuav"} else "university1652"
+    first = sets[0]
+    return CrossViewDataset(first.root, layout, train, first.query, first.gallery, gps if layout == "denseuav" else {})
+
+
 def to_rgb8(img: Image.Image) -> Image.Image:
     """8-bit RGB. 16-bit grayscale is scaled by 1/257 with rounding (as the Rust
     ``image`` crate does; PIL's own ``convert`` would clip it); everything else

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 
-from .data import ImageCache, load_dataset, to_float_nchw
+from .data import ImageCache, load_dataset, load_training_worlds, to_float_nchw
 from .evaluate import encode_array, onnx_encoder
 
 STANDARD_DOMAINS = {"", "ai.onnx"}
@@ -136,9 +136,10 @@ def centred_cosine(reference: np.ndarray, other: np.ndarray) -> dict[str, float]
     return {"mean": float(cos.mean()), "min": float(cos.min())}
 
 
-def calibration_images(data: Path, size: int, count: int, seed: int = 0) -> np.ndarray:
-    """``count`` training images (alternating drone/satellite) spread over the locations."""
-    dataset = load_dataset(data)
+def calibration_images(data: Path | list[Path], size: int, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` training images (alternating drone/satellite) spread over the locations
+    (of every world, when ``data`` lists several: the set the model was trained on)."""
+    dataset = load_training_worlds(data if isinstance(data, list) else [data])
     rng = np.random.default_rng(seed)
     picks = []
     for i, loc in enumerate(rng.permutation(len(dataset.train))[:count]):
@@ -160,7 +161,9 @@ def compare(f32_path: Path, int8_path: Path, images: np.ndarray) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--onnx", required=True, type=Path, help="f32 model from ceusp.export")
-    parser.add_argument("--data", required=True, type=Path, help="dataset whose training images calibrate")
+    parser.add_argument("--data", required=True, type=Path, action="append",
+                        help="dataset whose training images calibrate (repeat it for a model trained on several worlds; "
+                             "the f32/int8 comparison uses the first one's test split)")
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--calibration", type=int, default=256, help="number of calibration images")
     parser.add_argument("--compare", type=int, default=256, help="test images for the f32/int8 comparison")
@@ -172,7 +175,7 @@ def main(argv: list[str] | None = None) -> dict:
     size = int(proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
     recipe = args.recipe or recipe_for(proto)
     quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe)
-    dataset = load_dataset(args.data)
+    dataset = load_dataset(args.data[0])
     rng = np.random.default_rng(args.seed + 1)
     pool = [p for p, _ in dataset.query] + [p for p, _ in dataset.gallery]  # held out from calibration
     held_out = [pool[i] for i in rng.permutation(len(pool))[: args.compare]]

@@ -29,7 +29,7 @@ import torch
 from tqdm import tqdm
 
 from . import distributed
-from .data import CrossViewDataset, ImageCache, ViewAugment, augment, load_dataset, to_float_nchw
+from .data import CrossViewDataset, ImageCache, ViewAugment, augment, load_training_worlds, to_float_nchw
 from .evaluate import encode_array, evaluate_dataset, save_head_checkpoint, torch_encoder
 from .losses import ceusp_loss
 from .model import CACI_VARIANTS, CEUSP, TrainOutput, HEAD0_INPUTS, PERMUTATIONS, SHARING, check_orders
@@ -130,7 +130,9 @@ def parse_permutations(text: str) -> tuple[str, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, type=Path, help="dataset root (DenseUAV or University-1652 layout)")
+    p.add_argument("--data", required=True, type=Path, action="append",
+                   help="dataset root (DenseUAV or University-1652 layout); repeat it to train on several worlds "
+                        "(e.g. sim worlds in different styles) as one set")
     p.add_argument("--out", required=True, type=Path, help="run directory")
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
     p.add_argument("--backbone", help="timm name (efficientnet_lite0, convnext_tiny, convnext_atto, resnet50, ...)")
@@ -298,7 +300,7 @@ def main(argv: list[str] | None = None) -> Path:
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if ctx.main else (lambda msg: None)  # noqa: E731
     progress = not args.no_progress and ctx.main
 
-    dataset = load_dataset(args.data)
+    dataset = load_training_worlds(args.data)
     paths = sorted({p for loc in dataset.train for p in loc.drone + loc.satellite})
     cache_file = args.out / "cache" / f"train_{args.img_size}.npy"
     if not ctx.main:  # rank 0 writes the cache file, the others read it
@@ -348,6 +350,7 @@ def main(argv: list[str] | None = None) -> Path:
         start_epoch = state["epoch"]
         log(f"resumed from {last} at epoch {start_epoch}")
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    config["data"] = " + ".join(str(d) for d in args.data)
     config.update(
         model=model.config(),
         dataset_layout=dataset.layout,

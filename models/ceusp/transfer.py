@@ -65,12 +65,21 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--split", action="append", type=parse_pair, required=True, help="NAME=DIR[:POSE_CSV]")
     p.add_argument("--encoder", action="append", type=parse_pair, required=True,
                    help="NAME=F32[,INT8] (f32 only: no int8 row)")
+    p.add_argument("--previous", type=Path,
+                   help="an earlier OUT.json: its rows for --keep encoders are copied, marked, not rerun "
+                        "(for models that did not change, on splits rendered by the same commands)")
+    p.add_argument("--keep", action="append", default=[], type=lambda t: tuple(t.split("=", 1)) if "=" in t else (t, t),
+                   help="OLD[=NEW]: an encoder whose rows come from --previous (shown as NEW)")
     p.add_argument("--adapted", action="append", type=parse_pair, default=[],
                    help="SPLIT=F32,INT8: the new model after ceusp.adapt on that split's own tiles")
     args = p.parse_args(argv)
     runs_dir = args.out.with_suffix(".runs")
     rows = []
+    previous = json.loads(args.previous.read_text())["rows"] if args.previous else []
     for split, spec in args.split:
+        for old, new in args.keep:
+            rows += [{**r, "encoder": new, "from": args.previous.name} for r in previous
+                     if r["split"] == split and r["encoder"] == old]
         data, _, pose = spec.partition(":")
         encoders = list(args.encoder) + [(f"new, adapted to this split's tiles", v) for s, v in args.adapted if s == split]
         for encoder, files in encoders:
@@ -95,7 +104,8 @@ def main(argv: list[str] | None = None) -> dict:
     ]
     for r in rows:
         f, q = r["f32"], r.get("int8_table")
-        cells = [r["split"], r["encoder"], f"{100 * f['r1']:.2f}", f"{100 * f['ap']:.2f}", f"{100 * f['sdm1']:.2f}"]
+        name = r["encoder"] + (" †" if "from" in r else "")
+        cells = [r["split"], name, f"{100 * f['r1']:.2f}", f"{100 * f['ap']:.2f}", f"{100 * f['sdm1']:.2f}"]
         if q:
             cells += [f"{100 * q['r1']:.2f}", f"{100 * q['sdm1']:.2f}", f"{100 * (q['r1'] - f['r1']):+.2f}",
                       f"{100 * (q['sdm1'] - f['sdm1']):+.2f}"]
@@ -105,6 +115,9 @@ def main(argv: list[str] | None = None) -> dict:
     sizes = {r["split"]: (r["f32"]["queries"], r["f32"]["gallery"]) for r in rows}
     lines += ["", "Split sizes (queries × gallery tiles): "
               + "; ".join(f"{s}: {q} × {g}" for s, (q, g) in sizes.items()) + "."]
+    if any("from" in r for r in rows):
+        lines += ["", "† copied from an earlier run of this table (`--previous`): the same model files on splits "
+                  "rendered by the same commands (the sim is deterministic), not rerun."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     result = {"rows": rows, "splits": dict(args.split)}

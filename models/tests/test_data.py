@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from ceusp.data import ImageCache, load_dataset, load_image, read_gps
+from ceusp.data import ImageCache, load_dataset, load_image, load_training_worlds, read_gps
+
+from conftest import write_denseuav
 
 
 def test_denseuav_layout(tiny_dataset: Path) -> None:
@@ -20,6 +22,22 @@ def test_denseuav_layout(tiny_dataset: Path) -> None:
     assert len(ds.query) == 12 and len(ds.gallery) == 72  # gallery = train + test locations
     lonlat = ds.train_lonlat()
     assert lonlat.shape == (8, 2) and 120 < lonlat[0, 0] < 121 and 30 < lonlat[0, 1] < 31
+
+
+def test_training_worlds_are_one_set_of_distinct_classes(tiny_dataset: Path, tmp_path: Path) -> None:
+    other = write_denseuav(tmp_path / "world1", seed=1)
+    assert load_training_worlds([tiny_dataset]) == load_dataset(tiny_dataset)
+    both = load_training_worlds([tiny_dataset, other])
+    assert len(both.train) == 16 and len({loc.id for loc in both.train}) == 16
+    assert both.train[0].id == "w0_000000" and both.train[8].id == "w1_000000"
+    assert both.train[8].drone == load_dataset(other).train[0].drone
+    assert both.layout == "denseuav" and both.train_lonlat().shape == (16, 2)
+    assert both.query == load_dataset(tiny_dataset).query  # the test split is the first world's
+    (other / "Dense_GPS_ALL.txt").unlink()  # one world without GPS: no GDS for the set
+    mixed = load_training_worlds([tiny_dataset, other])
+    assert mixed.layout == "university1652" and mixed.train_lonlat() is None
+    with pytest.raises(ValueError, match="no dataset root"):
+        load_training_worlds([])
 
 
 def test_gps_columns_and_keys(tmp_path: Path) -> None:

@@ -1,8 +1,10 @@
 """Statistics-only area adaptation, measured: R@1 of a head checkpoint on a labelled split
 with the heads' BatchNorm statistics re-estimated, or the bottlenecks centred, on the
-area's tiles (and their pseudo views), and with each side centred on its own mean.
+area's tiles (and their pseudo views), with each side centred on its own mean, and (with
+``--reference``, the training world) with the area's features moved onto the training
+tiles' statistics: every variant that needs no drone frames.
 
-    cd models && python tools/stats_probe.py --data DATA/style3_select --cache /tmp/probe
+    cd models && python tools/stats_probe.py --data DATA/style3_select --cache /tmp/probe [--reference DATA/train_s0]
 
 The backbone and RCA stay as trained; their outputs (the heads' inputs) are computed once
 and cached, so every variant costs only the heads. The numbers are in models/README.md.
@@ -39,11 +41,25 @@ def head_inputs(model, images, cache: Path) -> torch.Tensor:
     return t
 
 
+def maps(model, images, cache: Path) -> torch.Tensor:
+    """(N, C, H, W): the backbone's last feature map, cached in ``cache``."""
+    if cache.is_file():
+        return torch.load(cache)
+    with torch.no_grad():
+        t = torch.cat([model.features(to_float_nchw(images[s : s + 32])) for s in range(0, len(images), 32)])
+    torch.save(t, cache)
+    return t
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, type=Path)
     p.add_argument("--checkpoint", type=Path, default=Path(__file__).resolve().parents[1] / "bundled/ceusp_edge.head.pt")
     p.add_argument("--cache", required=True, type=Path)
+    p.add_argument("--reference", type=Path,
+                   help="the training world (DenseUAV layout): adds rows where the area's features are moved onto "
+                        "the statistics of the training tiles (both sides, one affine from tiles only)")
+    p.add_argument("--reference-tiles", type=int, default=600)
     args = p.parse_args()
     torch.set_num_threads(2)
     args.cache.mkdir(parents=True, exist_ok=True)
@@ -92,9 +108,30 @@ def main() -> None:
             centre = [x.mean(0) for x in bottlenecks(X)]
             rows[f"both sides centred on the mean of {name}"] = r1(descriptor(bq, centre), descriptor(bg, centre))
         mq, mg = [x.mean(0) for x in bq], [x.mean(0) for x in bg]
+        mp = [x.mean(0) for x in bottlenecks(P)]
+        rows["tiles on the tiles' mean, frames on the pseudo views' mean"] = r1(descriptor(bq, mp), descriptor(bg, mg))
         for a in (1.0, 0.5, 0.25):
             rows[f"each side centred on its own mean (x{a})"] = r1(
                 descriptor(bq, [a * m for m in mq]), descriptor(bg, [a * m for m in mg]))
+    if args.reference is not None:
+        ref = load_dataset(args.reference)
+        pick = torch.Generator().manual_seed(0)
+        order = torch.randperm(len(ref.train), generator=pick)[: args.reference_tiles].tolist()
+        ra = ImageCache([ref.train[i].satellite[0] for i in order], size, args.cache / "r.npy", False).array
+        R = head_inputs(model, ra, args.cache / "r.pt")
+        Fq, Fg, Fr = (maps(model, a, args.cache / f"{n}_maps.pt") for a, n in ((qa, "q"), (ga, "g"), (ra, "r")))
+        with torch.no_grad():
+            for level, (xq, xg, xr) in (("backbone map", (Fq, Fg, Fr)), ("head inputs", (Q, G, R))):
+                dims = (0, 2, 3) if xq.dim() == 4 else (0,)
+                mg, sg, mr, sr = xg.mean(dims, keepdim=True), xg.std(dims, keepdim=True), xr.mean(dims, keepdim=True), xr.std(dims, keepdim=True)
+                for name, f in (("mean", lambda x: x - mg + mr), ("mean and std", lambda x: (x - mg) / (sg + 1e-6) * sr + mr)):
+                    if xq.dim() == 4:
+                        hq, hg = (torch.cat([torch.stack(model._pooled_features(f(x[s : s + 64]))[1], 1)
+                                             for s in range(0, len(x), 64)]) for x in (xq, xg))
+                    else:
+                        hq, hg = f(xq), f(xg)
+                    rows[f"{level} aligned to the training tiles ({name})"] = r1(descriptor(bottlenecks(hq)),
+                                                                                 descriptor(bottlenecks(hg)))
     for k, v in rows.items():
         print(f"{k:52s} R@1 {v:6.2f}")
 
