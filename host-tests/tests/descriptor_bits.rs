@@ -14,43 +14,44 @@ use ceusp_encoder::{kernel_isa, Encoder, InputContract};
 use sha2::{Digest, Sha256};
 
 /// (kernel ISA, model, case, SHA-256 of the descriptor's little-endian f32 bits).
-/// Recorded on an AVX-512 host before the workspace split (commit 5400f78).
+/// Recorded for the three-style bundled model on the AVX2-only EPYC host; the previous
+/// model's AVX-512 values went with it (an AVX-512 host prints its values to record).
 const RECORDED: &[(&str, &str, &str, &str)] = &[
     (
-        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "x86_64,avx,avx2,fma,f16c",
         "f32",
         "drone_H80",
-        "98bb7e1fdcf7b8b6fc7ca62bd6db6e040b27147b16da7ea4160c8c15de20a587",
+        "1cc40458c4a5deddaec3dc69f0fab4eb567040c0e055b54dcac5fb7a6607c8bc",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "x86_64,avx,avx2,fma,f16c",
         "f32",
         "sat_H80",
-        "5131b0120f7da01b3557d743f65eed45f08474c0e1076d07a0c274c284c5b00e",
+        "608b6c81c1cbd5788eef29432f8d5abf9a5fa0313a030e618c34802a67f8690f",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "x86_64,avx,avx2,fma,f16c",
         "f32",
         "drone_H80_posed",
-        "ed85656a97485d83073755e7ae5ff3a605a65c8733a855d9b8bd6580b5eb5922",
+        "4e18ab8efb8c4456edbfc9d0f5933db3657edcda88bfd109f67ce71900a5331f",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "x86_64,avx,avx2,fma,f16c",
         "int8",
         "drone_H80",
-        "89340d2acfb9f80376da21eebf7db69ee1404d70457ac1fa4bb48b4953759d22",
+        "82b3574f478349e221214e3b4b05f6754409c68f5c408501ee833b23ae682364",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "x86_64,avx,avx2,fma,f16c",
         "int8",
         "sat_H80",
-        "cc43269d0b956ed0931e9c71dea405a9ee41de4cc5408ffb66d6a0b666dc0c51",
+        "caa7ef808fa3e8194f7df45a8350e6787dfa6a7a4dc45f8752ffde9300c402e1",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avx512fp16,avxvnni,amx-bf16",
+        "x86_64,avx,avx2,fma,f16c",
         "int8",
         "drone_H80_posed",
-        "5e1eaaf6b004879435426e646c2142ee708a27e797c66e46e730a5fb9779cb57",
+        "482696fb7c546e07a71f81fe643deda5d1cbfc59cd6867bf2784e4339e1191e3",
     ),
 ];
 

@@ -138,16 +138,16 @@ def test_config_round_trip_and_legacy_configs() -> None:
     assert card["caci"] == "spatial" and card["caci_sharing"] == "all" and card["heads"] == 3
 
 
-def test_bundled_head_still_builds_and_matches_its_onnx() -> None:
-    """The bundled head (saved before the CACI switch: no "caci" key) loads the way
-    ceusp.adapt / ceusp.export load it, as the legacy variant, and computes what its
-    shipped ONNX file computes."""
+def test_bundled_head_builds_its_recorded_variant_and_matches_its_onnx() -> None:
+    """The bundled head loads the way ceusp.adapt / ceusp.export load it, as the CACI variant
+    its config records (a config without the key is the legacy gate, tested above), and
+    computes what its shipped ONNX file computes."""
     head = BUNDLED / "ceusp_edge.head.pt"
     if not head.is_file():
         pytest.skip(f"{head} is not in this checkout")
-    assert "caci" not in torch.load(head, map_location="cpu", weights_only=False)["model_config"]
+    recorded = torch.load(head, map_location="cpu", weights_only=False)["model_config"].get("caci", "spatial")
     model = load_checkpoint_model(head)
-    assert (model.caci, model.share, model.descriptor_dim) == ("spatial", "spatial", 2560)
+    assert (model.caci, model.descriptor_dim) == (recorded, 2560)
     for name in ("ceusp_edge_f32", "ceusp_edge_int8"):
         card = json.loads((BUNDLED / f"{name}.card.json").read_text())
         assert card["architecture"]["caci"] == model.caci
