@@ -9,8 +9,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/ceusp-edge/target}"
 venv="${CEUSP_PEERS_VENV:-$HOME/.cache/ceusp-edge/peers-venv}"
-work="$CARGO_TARGET_DIR/peers-bench"
-split="${PEERS_SPLIT:-$work/split}"
+# Converted models are cached per f32 model (by its SHA-256): a new bundled model gets fresh ones.
+work="$CARGO_TARGET_DIR/peers-bench/$(sha256sum models/bundled/ceusp_edge_f32.onnx | cut -c1-16)"
+split="${PEERS_SPLIT:-$CARGO_TARGET_DIR/peers-bench/split}"
 mkdir -p "$work"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
