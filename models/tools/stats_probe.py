@@ -25,30 +25,26 @@ from ceusp.data import ImageCache, ViewAugment, load_dataset, to_float_nchw  # n
 from ceusp.evaluate import load_checkpoint_model, retrieval_metrics  # noqa: E402
 
 
-def head_inputs(model, images, cache: Path) -> torch.Tensor:
-    """(N, heads, C): the pooled inputs of every head, cached in ``cache``."""
+def per_batch(images, fn, cache: Path) -> torch.Tensor:
+    """``fn`` over ``images`` (uint8 arrays or float tensors) in batches of 32, concatenated,
+    and cached in ``cache``."""
     if cache.is_file():
         return torch.load(cache)
-    out = []
     with torch.no_grad():
-        for s in range(0, len(images), 32):
-            x = images[s : s + 32]
-            x = x if isinstance(x, torch.Tensor) else to_float_nchw(x)
-            _, inputs = model._pooled_features(model.features(x))
-            out.append(torch.stack(inputs, 1))
-    t = torch.cat(out)
+        t = torch.cat([fn(x if isinstance(x, torch.Tensor) else to_float_nchw(x))
+                       for x in (images[s : s + 32] for s in range(0, len(images), 32))])
     torch.save(t, cache)
     return t
+
+
+def head_inputs(model, images, cache: Path) -> torch.Tensor:
+    """(N, heads, C): the pooled inputs of every head."""
+    return per_batch(images, lambda x: torch.stack(model._pooled_features(model.features(x))[1], 1), cache)
 
 
 def maps(model, images, cache: Path) -> torch.Tensor:
-    """(N, C, H, W): the backbone's last feature map, cached in ``cache``."""
-    if cache.is_file():
-        return torch.load(cache)
-    with torch.no_grad():
-        t = torch.cat([model.features(to_float_nchw(images[s : s + 32])) for s in range(0, len(images), 32)])
-    torch.save(t, cache)
-    return t
+    """(N, C, H, W): the backbone's last feature map."""
+    return per_batch(images, model.features, cache)
 
 
 def main() -> None:
