@@ -7,8 +7,11 @@
 //! AVX-512), and takes either layout: a channel-first map is transposed in and out.
 //! The weights are constants of the graph, baked into the op tap-major when it is built.
 //!
-//! The sums run in another order than tract's, so descriptors move at the level of float
-//! rounding (`host-tests/tests/pipeline_int8.rs` bounds it).
+//! The sums run in tract's order (the bias, then the taps row by row). With fused
+//! multiply-adds (float models) descriptors move at the level of float rounding
+//! (`host-tests/tests/pipeline_int8.rs` bounds it); unfused ([`NativeDepthwise::unfused`],
+//! for the float islands of int8 models, where a last-bit change can flip an int8 step)
+//! the results are tract's, bit for bit.
 
 // Calls its AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
 #[allow(unsafe_code)]
@@ -32,6 +35,9 @@ pub struct NativeDepthwise {
     pub channels_last: bool,
     /// Whether the maps have the leading batch axis.
     pub batched: bool,
+    /// Whether multiply-adds are fused where the CPU has them ([`kernel::nhwc`]) or each
+    /// product is rounded first, as tract does ([`kernel::nhwc_unfused`]).
+    pub fused: bool,
     /// `[kh·kw, C]`, tap-major.
     weights: Arc<Tensor>,
     /// `[C]`.
@@ -57,6 +63,7 @@ impl NativeDepthwise {
             geometry,
             channels_last,
             batched: true,
+            fused: true,
             weights: Arc::new(tensor1(&weights)),
             bias: Arc::new(tensor1(&bias)),
         })
@@ -66,6 +73,14 @@ impl NativeDepthwise {
     pub fn unbatched(self) -> NativeDepthwise {
         NativeDepthwise {
             batched: false,
+            ..self
+        }
+    }
+
+    /// The same op with tract's rounding: products rounded before they are added.
+    pub fn unfused(self) -> NativeDepthwise {
+        NativeDepthwise {
+            fused: false,
             ..self
         }
     }
@@ -94,9 +109,10 @@ impl Op for NativeDepthwise {
             (false, true) => "HWC",
         };
         Ok(vec![format!(
-            "{layout} {:?}, kernel {}",
+            "{layout} {:?}, kernel {}{}",
             self.geometry,
-            kernel::variant()
+            kernel::variant(),
+            if self.fused { "" } else { " unfused" }
         )])
     }
 
@@ -140,15 +156,20 @@ impl EvalOp for NativeDepthwise {
         );
         let mut out_view = output.try_as_plain_ram_mut()?;
         let out = out_view.as_slice_mut::<f32>()?;
+        let nhwc = if self.fused {
+            kernel::nhwc
+        } else {
+            kernel::nhwc_unfused
+        };
         for (src, dst) in x.chunks_exact(len_in).zip(out.chunks_exact_mut(len_out)) {
             if self.channels_last {
-                kernel::nhwc(g, src, w, b, dst).map_err(|e| format_err!("{e:?}"))?;
+                nhwc(g, src, w, b, dst).map_err(|e| format_err!("{e:?}"))?;
             } else {
                 SCRATCH.with_borrow_mut(|(t_in, t_out)| {
                     t_in.resize(len_in, 0.0);
                     t_out.resize(len_out, 0.0);
                     kernel::channels_last(g.c, g.h * g.w, src, t_in);
-                    kernel::nhwc(g, t_in, w, b, t_out).map_err(|e| format_err!("{e:?}"))?;
+                    nhwc(g, t_in, w, b, t_out).map_err(|e| format_err!("{e:?}"))?;
                     kernel::channels_first(g.c, g.out_h * g.out_w, t_out, dst);
                     TractResult::Ok(())
                 })?;

@@ -6,9 +6,10 @@
 //! is built on first use of [`Encoder::encode_batch`] (gallery building).
 //!
 //! Optimising runs tract's own passes plus ours ([`rewrite`]): layout rewrites that
-//! change no arithmetic, and three kernels of our own registered as tract ops, vectorised
-//! for the CPU found at run time: the depthwise 7×7 convolution ([`depthwise`]), the
-//! int8 activation quantizer ([`quantize`]) and the int8 GELU lookup table ([`lut`]).
+//! change no arithmetic, and four kernels of our own registered as tract ops, vectorised
+//! for the CPU found at run time: the depthwise convolution ([`depthwise`]), the
+//! quantized 1×1 convolution with its requantization fused ([`pointwise`]), the int8
+//! activation quantizer ([`quantize`]) and the int8 GELU lookup table ([`lut`]).
 //!
 //! ```no_run
 //! use ceusp_encoder::{Encoder, InputContract};
@@ -17,12 +18,13 @@
 //! # Ok::<(), ceusp_encoder::EncoderError>(())
 //! ```
 // Denied except in the native kernels, which call their AVX-512 / AVX2 builds after
-// run-time feature detection (`depthwise::kernel`, `quantize`, `lut`).
+// run-time feature detection (`depthwise::kernel`, `pointwise::kernel`, `quantize`, `lut`).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod depthwise;
 pub mod lut;
+pub mod pointwise;
 pub mod preprocess;
 // Calls its AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
 #[allow(unsafe_code)]

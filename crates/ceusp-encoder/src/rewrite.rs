@@ -11,11 +11,13 @@
 //!   image against 4.9 ms for f32 on the bundled model). The rule reshapes the activation
 //!   `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and splits it back.
 //! - [`depthwise_channels_last`], [`split_slow_reduction`]: layouts tract handles slowly.
+//! - [`native_pointwise`]: the quantized 1×1 convs (per-channel scales) as one pass each
+//!   on our [`NativePointwiseI8`], zero points and requantization fused (AVX2 CPUs).
 //! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
 //! - [`native_lut`]: the int8 GELU tables on our vectorised [`NativeLut`].
 //!
-//! Not bit-exact (float summation order):
-//! - [`native_depthwise`]: the depthwise 7×7 convs on our vectorised [`NativeDepthwise`].
+//! Not bit-exact in float models (fused multiply-adds), bit-exact in int8 ones:
+//! - [`native_depthwise`]: the depthwise convs on our vectorised [`NativeDepthwise`].
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -33,6 +35,7 @@ use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
 use super::depthwise::{Geometry, NativeDepthwise};
 use super::lut::NativeLut;
+use super::pointwise::{self, NativePointwiseI8, Pointwise};
 use super::quantize::NativeQuantizeI8;
 
 /// Which rewrites run. [`crate::Encoder::load`] uses [`Rewrites::ALL`];
@@ -45,6 +48,9 @@ pub struct Rewrites {
     pub depthwise_channels_last: bool,
     /// [`split_slow_reduction`]: the RCA's max pools over a short inner axis.
     pub split_slow_reductions: bool,
+    /// [`native_pointwise`]: quantized 1×1 convs run as [`NativePointwiseI8`] (where the
+    /// CPU has its AVX2 kernel; elsewhere the rule leaves tract's).
+    pub native_pointwise: bool,
     /// [`native_depthwise`]: float depthwise convs run on our vectorised kernel
     /// ([`NativeDepthwise`]); where it fires, [`depthwise_channels_last`] has nothing left.
     pub native_depthwise: bool,
@@ -60,6 +66,7 @@ impl Rewrites {
         merge_quantized_spatial_axes: true,
         depthwise_channels_last: true,
         split_slow_reductions: true,
+        native_pointwise: true,
         native_depthwise: true,
         native_quantize: true,
         native_lut: true,
@@ -69,6 +76,7 @@ impl Rewrites {
         merge_quantized_spatial_axes: false,
         depthwise_channels_last: false,
         split_slow_reductions: false,
+        native_pointwise: false,
         native_depthwise: false,
         native_quantize: false,
         native_lut: false,
@@ -90,6 +98,8 @@ pub struct Applied {
     pub channels_last_depthwise: usize,
     /// Max reductions split into element-wise maxima.
     pub split_reductions: usize,
+    /// Quantized 1×1 convs now run as [`NativePointwiseI8`].
+    pub native_pointwise: usize,
     /// Depthwise convs now run as [`NativeDepthwise`].
     pub native_depthwise: usize,
     /// Quantizers now run as [`NativeQuantizeI8`].
@@ -148,6 +158,8 @@ fn optimize_with(
     // Added last, so it runs first (index 1) and claims the depthwise convs before
     // `depthwise_channels_last` sees them.
     let native = add(rewrites.native_depthwise, native_depthwise);
+    // Before the spatial-axis merge, which would otherwise take these einsums first.
+    let pointwise = add(rewrites.native_pointwise, native_pointwise);
     // After tract's fusions, on the quantizers they leave.
     let quantize = add_at(rewrites.native_quantize, native_quantize, true);
     let lut = add_at(rewrites.native_lut, native_lut, true);
@@ -156,6 +168,7 @@ fn optimize_with(
         merged_quantized_einsums: merged.load(Ordering::Relaxed),
         channels_last_depthwise: channels_last.load(Ordering::Relaxed),
         split_reductions: reductions.load(Ordering::Relaxed),
+        native_pointwise: pointwise.load(Ordering::Relaxed),
         native_depthwise: native.load(Ordering::Relaxed),
         native_quantize: quantize.load(Ordering::Relaxed),
         native_lut: lut.load(Ordering::Relaxed),
@@ -522,11 +535,13 @@ pub fn split_slow_reduction(
     Ok(Some(patch))
 }
 
-/// Whether `model` holds quantized convolutions or matmuls (an int8 model).
+/// Whether `model` holds quantized convolutions or matmuls (an int8 model), tract's or
+/// already ours.
 fn is_quantized(model: &TypedModel) -> bool {
     model.nodes.iter().any(|n| {
         n.op_as::<Conv>().is_some_and(|c| c.q_params.is_some())
             || n.op_as::<EinSum>().is_some_and(|e| e.q_params.is_some())
+            || n.op_is::<NativePointwiseI8>()
     })
 }
 
@@ -549,13 +564,6 @@ pub fn native_depthwise(
         DataFormat::HWC => (true, false),
     };
     if fact.rank() != 3 + batched as usize {
-        return Ok(None);
-    }
-    // Batch-less maps (tract's single-image plans) only in float models: in an int8 model
-    // these convs are float islands between requantizations, and our kernel's summation
-    // order flips enough int8 steps there to cost the EfficientNet-Lite0 int8 model 1.17
-    // points of R@1 on the 600-query sim split (the accuracy bound is 1.0).
-    if !batched && is_quantized(model) {
         return Ok(None);
     }
     let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
@@ -611,7 +619,142 @@ pub fn native_depthwise(
     };
     let op = NativeDepthwise::new(geometry, channels_last, weights, bias)?;
     let op = if batched { op } else { op.unbatched() };
+    // In an int8 model these convs are float islands between requantizations: fused
+    // multiply-adds flipped enough int8 steps there to cost the EfficientNet-Lite0 int8
+    // model 1.17 points of R@1 on the 600-query sim split, so there the kernel rounds as
+    // tract does, and the descriptors are tract's.
+    let op = if is_quantized(model) { op.unfused() } else { op };
     replace_unary("native-depthwise", model, node, op)
+}
+
+/// Replaces a quantized einsum that is a 1×1 convolution of an i8 map (tract's lowering of
+/// ONNX `QLinearConv`: activation, `[O, I]` kernel, bias, then the six zero points and
+/// scales, all constant) by [`NativePointwiseI8`], when the CPU has its AVX2 kernel.
+///
+/// Only per-channel combined scales: for a uniform one tract requantizes with a
+/// fixed-point multiplier (`QScale`) instead of the `f32` multiply the op reproduces, so
+/// those einsums stay tract's.
+pub fn native_pointwise(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(op) = node.op_as::<EinSum>() else {
+        return Ok(None);
+    };
+    if !pointwise::kernel::accelerated()
+        || op.q_params.is_none()
+        || node.inputs.len() != 9
+        || op.axes.output_count() != 1
+    {
+        return Ok(None);
+    }
+    let x = model.outlet_fact(node.inputs[0])?;
+    let y = model.outlet_fact(OutletId::new(node.id, 0))?;
+    if x.datum_type != i8::datum_type()
+        || y.datum_type.unquantized() != i8::datum_type()
+        || x.is_exotic()
+        || x.rank() != y.rank()
+        || op.axes.rank(InOut::In(0)) != x.rank()
+        || op.axes.rank(InOut::In(1)) != 2
+    {
+        return Ok(None);
+    }
+    // The input-channel axis (in the map and the kernel, not the output), the
+    // output-channel axis (in the kernel and the output), and the rest in place.
+    let (mut k_axis, mut m_axis) = (None, None);
+    for axis in op.axes.iter_all_axes() {
+        let (a, b, c) = (&axis.inputs[0], &axis.inputs[1], &axis.outputs[0]);
+        match (a.as_slice(), b.as_slice(), c.as_slice()) {
+            (&[i], &[j], &[]) if k_axis.is_none() => k_axis = Some((i, j)),
+            (&[], &[j], &[o]) if m_axis.is_none() => m_axis = Some((j, o)),
+            (&[i], &[], &[o]) if i == o => {}
+            (&[], &[], &[]) => {}
+            _ => return Ok(None),
+        }
+    }
+    let (Some((axis, k_in_kernel)), Some((m_in_kernel, m_out))) = (k_axis, m_axis) else {
+        return Ok(None);
+    };
+    if m_out != axis || k_in_kernel == m_in_kernel {
+        return Ok(None);
+    }
+    let (Ok(k), Ok(m)) = (x.shape[axis].to_usize(), y.shape[axis].to_usize()) else {
+        return Ok(None);
+    };
+    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+    let mut consts = Vec::with_capacity(8);
+    for i in 1..9 {
+        match konst(i)? {
+            Some(t) => consts.push(t),
+            None => return Ok(None),
+        }
+    }
+    // Plain integers and floats only (a quantized type would carry its own parameters).
+    let ints = |t: &Tensor| -> TractResult<Option<Vec<i32>>> {
+        let dt = t.datum_type();
+        if dt.is_quantized() || !dt.is_integer() {
+            return Ok(None);
+        }
+        let v = t.cast_to::<i32>()?;
+        Ok(Some(v.try_as_plain_ram()?.as_slice::<i32>()?.to_vec()))
+    };
+    let floats = |t: &Tensor| -> TractResult<Option<Vec<f32>>> {
+        if t.datum_type() != f32::datum_type() {
+            return Ok(None);
+        }
+        Ok(Some(t.try_as_plain_ram()?.as_slice::<f32>()?.to_vec()))
+    };
+    let [kernel, bias, x0, x_scale, w0, w_scale, y0, y_scale] = consts.as_slice() else {
+        return Ok(None);
+    };
+    // Per-tensor (one value) or per output channel (`m` values).
+    let per_channel = |v: Vec<i32>| (v.len() == 1 || v.len() == m).then_some(v);
+    let (Some(kernel), Some(bias), Some(x0), Some(w0), Some(y0)) = (
+        ints(kernel)?.filter(|v| v.len() == m * k),
+        ints(bias)?.and_then(per_channel),
+        ints(x0)?.filter(|v| v.len() == 1),
+        ints(w0)?.and_then(per_channel),
+        ints(y0)?.filter(|v| v.len() == 1),
+    ) else {
+        return Ok(None);
+    };
+    let (Some(x_scale), Some(w_scale), Some(y_scale)) = (
+        floats(x_scale)?.filter(|v| v.len() == 1),
+        floats(w_scale)?.filter(|v| v.len() == m),
+        floats(y_scale)?.filter(|v| v.len() == 1),
+    ) else {
+        return Ok(None);
+    };
+    // tract's `combine_scales`: (a_scale · b_scale) / c_scale, in f32.
+    let scale: Vec<f32> = w_scale.iter().map(|&s| x_scale[0] * s / y_scale[0]).collect();
+    if scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
+        return Ok(None);
+    }
+    let at = |v: &[i32], i: usize| if v.len() == 1 { v[0] } else { v[i] };
+    let mut weights = Vec::with_capacity(m * k);
+    for o in 0..m {
+        for i in 0..k {
+            let raw = if m_in_kernel == 0 {
+                kernel[o * k + i]
+            } else {
+                kernel[i * m + o]
+            };
+            let Ok(w) = i16::try_from(raw - at(&w0, o)) else {
+                return Ok(None);
+            };
+            weights.push(w);
+        }
+    }
+    let bias: Vec<i32> = (0..m).map(|o| at(&bias, o)).collect();
+    let Some(conv) = Pointwise::new(m, k, weights, &bias, x0[0], scale, y0[0]) else {
+        return Ok(None);
+    };
+    let op = NativePointwiseI8 {
+        axis,
+        conv: Arc::new(conv),
+        output_type: y.datum_type,
+    };
+    replace_unary("native-pointwise", model, node, op)
 }
 
 /// Replaces tract's element-wise `QuantizeLinearI8` (f32 in) by [`NativeQuantizeI8`]:

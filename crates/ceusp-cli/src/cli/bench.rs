@@ -40,8 +40,9 @@ pub struct BenchArgs {
     /// measure what they buy.
     #[arg(long)]
     pub stock_tract: bool,
-    /// Our rewrites except the native kernels (tract's own `DepthWiseConv` and
-    /// `QuantizeLinearI8` and `LookupTable` run), to measure what those kernels buy.
+    /// Our rewrites except the native kernels (tract's own quantized matmuls,
+    /// `DepthWiseConv`, `QuantizeLinearI8` and `LookupTable` run), to measure what those
+    /// kernels buy.
     #[arg(long, conflicts_with = "stock_tract")]
     pub no_native_kernels: bool,
 }
@@ -56,6 +57,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
         Rewrites::NONE
     } else if args.no_native_kernels {
         Rewrites {
+            native_pointwise: false,
             native_depthwise: false,
             native_quantize: false,
             native_lut: false,

@@ -117,12 +117,38 @@ pub enum SizeError {
 
 /// `out[y][x][c] = bias[c] + Σ_{dy,dx} weights[dy][dx][c] · input[y+dy−pad_top][x+dx−pad_left][c]`
 /// over the taps inside the image. All slices channel-last; `weights` tap-major.
+/// Multiply-adds are fused where the CPU has them.
 pub fn nhwc(
     g: &Geometry,
     input: &[f32],
     weights: &[f32],
     bias: &[f32],
     out: &mut [f32],
+) -> Result<(), SizeError> {
+    nhwc_rounded(g, input, weights, bias, out, true)
+}
+
+/// [`nhwc`] with each product rounded before it is added, in the same order (the bias,
+/// then the taps row by row): tract's own `DepthWiseConv` on x86-64, bit for bit, for
+/// the int8 graphs, where a float depthwise conv feeds a requantization and a last-bit
+/// difference can flip an int8 step.
+pub fn nhwc_unfused(
+    g: &Geometry,
+    input: &[f32],
+    weights: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+) -> Result<(), SizeError> {
+    nhwc_rounded(g, input, weights, bias, out, false)
+}
+
+fn nhwc_rounded(
+    g: &Geometry,
+    input: &[f32],
+    weights: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+    fused: bool,
 ) -> Result<(), SizeError> {
     if Some(input.len()) != g.input_len() {
         return Err(SizeError::Input);
@@ -141,14 +167,18 @@ pub fn nhwc(
         w: weights,
         b: bias,
     };
-    match isa() {
-        // SAFETY: `isa` found AVX-512F on this CPU.
+    match (isa(), fused) {
+        // SAFETY (four arms): `isa` found AVX-512F, or AVX2 and FMA, on this CPU.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { image_avx512(g, s, out) },
-        // SAFETY: `isa` found AVX2 and FMA on this CPU.
+        (Isa::Avx512, true) => unsafe { image_avx512(g, s, out) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2Fma => unsafe { image_avx2(g, s, out) },
-        Isa::Baseline => image::<{ cfg!(target_arch = "aarch64") }>(g, s, out),
+        (Isa::Avx512, false) => unsafe { image_avx512_unfused(g, s, out) },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2Fma, true) => unsafe { image_avx2(g, s, out) },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2Fma, false) => unsafe { image_avx2_unfused(g, s, out) },
+        (Isa::Baseline, true) => image::<{ cfg!(target_arch = "aarch64") }>(g, s, out),
+        (Isa::Baseline, false) => image::<false>(g, s, out),
     }
     Ok(())
 }
@@ -242,6 +272,18 @@ fn image_avx2(g: &Geometry, s: Slices, out: &mut [f32]) {
     image::<true>(g, s, out)
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn image_avx512_unfused(g: &Geometry, s: Slices, out: &mut [f32]) {
+    image::<false>(g, s, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn image_avx2_unfused(g: &Geometry, s: Slices, out: &mut [f32]) {
+    image::<false>(g, s, out)
+}
+
 /// A build of the kernel over checked slices: geometry, input, weights, bias, output.
 #[cfg(test)]
 type Image = fn(&Geometry, &[f32], &[f32], &[f32], &mut [f32]);
@@ -282,6 +324,40 @@ fn variants() -> Vec<(&'static str, bool, Image)> {
             // SAFETY: listed only where the CPU has AVX-512F; slices sized above.
             v.push(("avx512f", true, |g, x, w, b, out| unsafe {
                 image_avx512(g, sized(g, x, w, b, out), out)
+            }));
+        }
+    }
+    v
+}
+
+/// The unfused builds ([`nhwc_unfused`]) beyond the baseline (which is unfused on x86-64).
+#[cfg(test)]
+fn unfused_variants() -> Vec<(&'static str, bool, Image)> {
+    fn sized<'a>(g: &Geometry, x: &'a [f32], w: &'a [f32], b: &'a [f32]) -> Slices<'a> {
+        assert_eq!(Some(x.len()), g.input_len());
+        assert_eq!(Some(w.len()), g.weights_len());
+        assert_eq!(b.len(), g.c);
+        Slices { x, w, b }
+    }
+    #[allow(unused_mut)]
+    let mut v: Vec<(&'static str, bool, Image)> = vec![("baseline unfused", false, |g, x, w, b, out| {
+        assert_eq!(Some(out.len()), g.output_len());
+        image::<false>(g, sized(g, x, w, b), out)
+    })];
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: listed only where the CPU has AVX2; slices sized here.
+            v.push(("avx2 unfused", false, |g, x, w, b, out| unsafe {
+                assert_eq!(Some(out.len()), g.output_len());
+                image_avx2_unfused(g, sized(g, x, w, b), out)
+            }));
+        }
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: listed only where the CPU has AVX-512F; slices sized here.
+            v.push(("avx512f unfused", false, |g, x, w, b, out| unsafe {
+                assert_eq!(Some(out.len()), g.output_len());
+                image_avx512_unfused(g, sized(g, x, w, b), out)
             }));
         }
     }
@@ -591,7 +667,7 @@ mod tests {
         let (fused, mass) = in_kernel_order(g, x, w, b, true);
         let (unfused, _) = in_kernel_order(g, x, w, b, false);
         let mut ran = Vec::new();
-        for (name, fma, run) in variants() {
+        for (name, fma, run) in variants().into_iter().chain(unfused_variants()) {
             let mut out = vec![f32::from_bits(0x7fc0_dead); g.output_len().unwrap()];
             run(g, x, w, b, &mut out);
             let want = if fma { &fused } else { &unfused };
@@ -601,7 +677,9 @@ mod tests {
                     "{name} {g:?}: output {i} is {got:e}, the definition {want:e}"
                 );
             }
-            ran.push(name);
+            if !name.ends_with("unfused") {
+                ran.push(name);
+            }
         }
         let n = (g.kh * g.kw + 1) as f64 * 2.0;
         let u = f64::powi(2.0, -24);

@@ -146,11 +146,46 @@ fn rule_alone(
 }
 
 /// A quantized 1×1 convolution over `N×C×H×W` i8 (what ONNX `QLinearConv` becomes),
-/// behind a float quantizer: `f32 [1,3,h,w] → QuantizeLinear → QLinearConv → i8 [1,5,h,w]`.
+/// behind a float quantizer: `f32 [1,3,h,w] → QuantizeLinear → QLinearConv → i8 [1,5,h,w]`,
+/// with one weight scale.
 fn quantized_pointwise(h: usize, w: usize) -> TypedModel {
-    let (ci, co) = (3, 5);
     let mut m = TypedModel::default();
-    let x = m.add_source("x", f32::fact([1, ci, h, w])).unwrap();
+    let x = m.add_source("x", f32::fact([1, 3, h, w])).unwrap();
+    let y = wire_quantized_pointwise(&mut m, x, 5, tensor0(0.02f32));
+    m.select_output_outlets(&[y]).unwrap();
+    m
+}
+
+/// The same with a weight scale per output channel (the EfficientNet-Lite0 recipe's).
+fn quantized_pointwise_per_channel(h: usize, w: usize) -> TypedModel {
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, 3, h, w])).unwrap();
+    let scales = tensor1(&[0.02f32, 0.031, 0.011, 0.05, 0.007]);
+    let y = wire_quantized_pointwise(&mut m, x, 5, scales);
+    m.select_output_outlets(&[y]).unwrap();
+    m
+}
+
+/// A block of the int8 EfficientNet-Lite0 graph: quantizer, per-channel quantized 1×1
+/// conv to 8 channels, dequantizer, float depthwise 3×3 (`f32 [1,3,6,7] → f32 [1,8,6,7]`).
+fn int8_block() -> TypedModel {
+    use tract_onnx::tract_core::ops::quant::DequantizeLinearF32;
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, 3, 6, 7])).unwrap();
+    let scales: Vec<f32> = (0..8).map(|i| 0.01 + 0.004 * i as f32).collect();
+    let y = wire_quantized_pointwise(&mut m, x, 8, tensor1(&scales));
+    let y = m
+        .wire_node("dequantize", DequantizeLinearF32::new(0.03, 2), &[y])
+        .unwrap()[0];
+    let y = wire_depthwise(&mut m, y, 8, 3);
+    m.select_output_outlets(&[y]).unwrap();
+    m
+}
+
+/// Quantizer and quantized 1×1 conv from `x` (`f32 [1,3,h,w]`) to `co` channels, weight
+/// zero point 1, weight scale `k_scale` (one, or one per output channel).
+fn wire_quantized_pointwise(m: &mut TypedModel, x: OutletId, co: usize, k_scale: Tensor) -> OutletId {
+    let ci = 3;
     let q = m
         .wire_node("quantize", quantize_linear_i8(20.0, -3), &[x])
         .unwrap()[0];
@@ -158,15 +193,14 @@ fn quantized_pointwise(h: usize, w: usize) -> TypedModel {
     let k = m
         .add_const("k", Tensor::from_shape(&[co, ci, 1, 1], &k).unwrap())
         .unwrap();
-    let b = m
-        .add_const("b", tensor1(&[5i32, -7, 0, 100, -300]))
-        .unwrap();
+    let bias: Vec<i32> = [5i32, -7, 0, 100, -300, 40, 1, -2].into_iter().take(co).collect();
+    let b = m.add_const("b", tensor1(&bias)).unwrap();
     let mut wires = vec![q, k, b];
     for (name, t) in [
         ("x0", tensor0(-3i32)),
         ("x_scale", tensor0(0.05f32)),
         ("k0", tensor0(1i32)),
-        ("k_scale", tensor0(0.02f32)),
+        ("k_scale", k_scale),
         ("y0", tensor0(2i32)),
         ("y_scale", tensor0(0.03f32)),
     ] {
@@ -186,15 +220,20 @@ fn quantized_pointwise(h: usize, w: usize) -> TypedModel {
         group: 1,
         q_params: Some(i8::datum_type()),
     };
-    let y = m.wire_node("conv", conv, &wires).unwrap();
-    m.select_output_outlets(&y).unwrap();
-    m
+    m.wire_node("conv", conv, &wires).unwrap()[0]
 }
 
 /// A float depthwise `k×k` "same" convolution over `1×C×H×W` (ConvNeXt's 7×7).
 fn depthwise(c: usize, h: usize, w: usize, k: usize) -> TypedModel {
     let mut m = TypedModel::default();
     let x = m.add_source("x", f32::fact([1, c, h, w])).unwrap();
+    let y = wire_depthwise(&mut m, x, c, k);
+    m.select_output_outlets(&[y]).unwrap();
+    m
+}
+
+/// A float depthwise `k×k` "same" convolution of `x` (`1×C×H×W`).
+fn wire_depthwise(m: &mut TypedModel, x: OutletId, c: usize, k: usize) -> OutletId {
     let kernel = m.add_const("k", random(&[c, 1, k, k], 99, 0.5)).unwrap();
     let bias = m.add_const("b", random(&[c], 98, 1.0)).unwrap();
     let p = k / 2;
@@ -212,9 +251,7 @@ fn depthwise(c: usize, h: usize, w: usize, k: usize) -> TypedModel {
         group: c,
         q_params: None,
     };
-    let y = m.wire_node("dwconv", conv, &[x, kernel, bias]).unwrap();
-    m.select_output_outlets(&y).unwrap();
-    m
+    m.wire_node("dwconv", conv, &[x, kernel, bias]).unwrap()[0]
 }
 
 /// A max over `axis` of a float `shape` (the RCA branches' pools, as ONNX `ReduceMax`).
@@ -305,6 +342,53 @@ fn merge_quantized_spatial_axes_on_a_quantized_pointwise_conv() {
     assert!(merge_quantized_spatial_axes(&one_row, einsum)
         .unwrap()
         .is_none());
+}
+
+#[test]
+fn native_pointwise_on_a_per_channel_quantized_pointwise_conv() {
+    let fires = pointwise::kernel::accelerated() as usize;
+    println!("pointwise kernel: {}", pointwise::kernel::variant());
+    let rule = only(|r| r.native_pointwise = true);
+    for (h, w) in [(4, 6), (1, 1), (3, 5)] {
+        let model = quantized_pointwise_per_channel(h, w);
+        let ours = against_stock(&model, rule, |a| a.native_pointwise, fires, 8.0, 0.0);
+        assert_eq!(has::<NativePointwiseI8>(&ours), fires, "{ours}");
+    }
+    if fires == 1 {
+        let patched = rule_alone(
+            &quantized_pointwise_per_channel(4, 6),
+            native_pointwise,
+            is_quantized_einsum,
+            8.0,
+            0.0,
+        );
+        assert_eq!(has::<NativePointwiseI8>(&patched), 1);
+    }
+    // One weight scale: tract requantizes with its fixed-point multiplier there, which
+    // the op does not reproduce, so the rule leaves it.
+    let uniform = quantized_pointwise(4, 6);
+    against_stock(&uniform, rule, |a| a.native_pointwise, 0, 8.0, 0.0);
+}
+
+/// In an int8 graph the depthwise kernel rounds as tract does: the very same bits.
+#[test]
+fn native_depthwise_in_an_int8_graph_is_tracts_to_the_bit() {
+    let model = int8_block();
+    let rule = only(|r| r.native_depthwise = true);
+    let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 8.0, 0.0);
+    let dw = ours
+        .nodes()
+        .iter()
+        .find_map(|n| n.op_as::<NativeDepthwise>())
+        .unwrap();
+    assert!(!dw.fused);
+    // With the quantized conv native too.
+    let both = only(|r| {
+        r.native_depthwise = true;
+        r.native_pointwise = true;
+    });
+    let fires = pointwise::kernel::accelerated() as usize;
+    against_stock(&model, both, |a| a.native_pointwise, fires, 8.0, 0.0);
 }
 
 #[test]
@@ -408,6 +492,7 @@ fn every_exact_rule_at_once_is_still_stock() {
     };
     for model in [
         quantized_pointwise(4, 6),
+        quantized_pointwise_per_channel(4, 6),
         depthwise(16, 6, 7, 7),
         max_over(&[1, 5, 6, 8], 1),
     ] {

@@ -1,0 +1,518 @@
+//! The arithmetic of [`super::NativePointwiseI8`]: a quantized 1×1 convolution over one
+//! channel-first int8 image, with the zero-point compensation and the requantization done
+//! on the accumulators while they are still in registers.
+//!
+//! For output channel `m` and pixel `p`:
+//!
+//! ```text
+//! acc      = bias[m] + Σ_k (x[k][p] − x0) · (w[m][k] − w0[m])          (exact, i32)
+//! out[m][p] = saturate_i8(round_half_even(f32(acc) · scale[m]) + y0)
+//! ```
+//!
+//! which is, integer for integer, what tract computes for ONNX `QLinearConv` with a
+//! per-channel scale: an i32 matmul, then the zero-point terms, the bias, its `Scale`
+//! (`f32` multiply, ties to even), the zero point and the clamp, each a pass over the i32
+//! result. `x0` is folded into the bias when the op is built (`bias − x0 · Σ_k w`).
+//!
+//! The AVX2 variant widens both operands to i16 and multiplies with `vpmaddwd` (16
+//! products per instruction, summed in pairs into i32): exact for every i8 input, unlike
+//! `vpmaddubsw`, whose u8 × i8 pair sums saturate at ±32767. Pixels go in blocks of 8
+//! (one register of i32 sums), two blocks by [`ROWS`] output channels per tile; the image
+//! is packed once per call with input channels interleaved in pairs. The baseline variant
+//! (every other CPU) is the plain loop.
+
+/// Output channels per tile of the AVX2 kernel (8 accumulators with two pixel blocks).
+pub const ROWS: usize = 4;
+
+/// Pixels per block: one 256-bit register of i32 sums.
+pub const PIXELS: usize = 8;
+
+/// One quantized 1×1 convolution: the weights with their zero points removed, the
+/// folded bias and the requantization, packed for the kernels when it is built.
+#[derive(Clone, Debug)]
+pub struct Pointwise {
+    /// Output channels.
+    pub m: usize,
+    /// Input channels.
+    pub k: usize,
+    /// `w − w0`, `m × k`, row-major.
+    weights: Vec<i16>,
+    /// `bias − x0 · Σ_k (w − w0)`, per output channel.
+    bias: Vec<i32>,
+    /// The combined scale `x_scale · w_scale[m] / y_scale`, per output channel.
+    scale: Vec<f32>,
+    /// The output zero point.
+    zero_point: i32,
+    /// The AVX2 kernel's weights: per tile of [`ROWS`] channels (zero rows past `m`), per
+    /// pair of input channels, [`ROWS`] × two i16 (`w[2j]` low, `w[2j+1]` high).
+    packed: Vec<i32>,
+}
+
+/// The slices given to [`Pointwise::run`] do not fit its shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SizeMismatch {
+    /// Input length expected (`k · pixels`) and given.
+    pub input: (usize, usize),
+    /// Output length expected (`m · pixels`) and given.
+    pub output: (usize, usize),
+}
+
+impl Pointwise {
+    /// The convolution of `weights` (`m × k`, zero points already subtracted; each within
+    /// ±255 so products stay exact in i16 × i16) with `bias` (`m`), input zero point `x0`,
+    /// per-channel `scale` (`m`, finite) and output zero point `y0`. `None` when a size
+    /// is zero or does not match, a weight is out of range, or a scale is not finite.
+    pub fn new(
+        m: usize,
+        k: usize,
+        weights: Vec<i16>,
+        bias: &[i32],
+        x0: i32,
+        scale: Vec<f32>,
+        y0: i32,
+    ) -> Option<Pointwise> {
+        if m == 0
+            || k == 0
+            || Some(weights.len()) != m.checked_mul(k)
+            || bias.len() != m
+            || scale.len() != m
+            || weights.iter().any(|w| w.unsigned_abs() > 255)
+            || scale.iter().any(|s| !s.is_finite())
+            || !(-128..=127).contains(&x0)
+        {
+            return None;
+        }
+        let bias: Vec<i32> = bias
+            .iter()
+            .zip(weights.chunks_exact(k))
+            .map(|(&b, row)| {
+                let sum = row.iter().fold(0i32, |s, &w| s.wrapping_add(w as i32));
+                b.wrapping_sub(x0.wrapping_mul(sum))
+            })
+            .collect();
+        let pairs = k.div_ceil(2);
+        let tiles = m.div_ceil(ROWS);
+        let mut packed = vec![0i32; tiles * pairs * ROWS];
+        for (i, slot) in packed.iter_mut().enumerate() {
+            let (tile, rest) = (i / (pairs * ROWS), i % (pairs * ROWS));
+            let (pair, r) = (rest / ROWS, rest % ROWS);
+            let row = tile * ROWS + r;
+            if row >= m {
+                continue;
+            }
+            let at = |kk: usize| {
+                if kk < k {
+                    weights[row * k + kk] as u16 as u32
+                } else {
+                    0
+                }
+            };
+            *slot = (at(2 * pair) | (at(2 * pair + 1) << 16)) as i32;
+        }
+        Some(Pointwise {
+            m,
+            k,
+            weights,
+            bias,
+            scale,
+            zero_point: y0,
+            packed,
+        })
+    }
+
+    /// One image: `x` is `k × pixels` (channel-first), `out` is `m × pixels`.
+    pub fn run(&self, pixels: usize, x: &[i8], out: &mut [i8]) -> Result<(), SizeMismatch> {
+        let want_in = self.k.saturating_mul(pixels);
+        let want_out = self.m.saturating_mul(pixels);
+        if x.len() != want_in || out.len() != want_out {
+            return Err(SizeMismatch {
+                input: (want_in, x.len()),
+                output: (want_out, out.len()),
+            });
+        }
+        if pixels == 0 {
+            return Ok(());
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if avx2::available() {
+                avx2::SCRATCH.with_borrow_mut(|scratch| {
+                    // SAFETY: the CPU has AVX2; the slices were checked against the shape.
+                    unsafe { avx2::run(self, pixels, x, out, scratch) }
+                });
+                return Ok(());
+            }
+        }
+        self.run_baseline(pixels, x, out);
+        Ok(())
+    }
+
+    /// The plain loop (every CPU without the AVX2 kernel); slices checked by the caller.
+    fn run_baseline(&self, pixels: usize, x: &[i8], out: &mut [i8]) {
+        let mut acc = vec![0i32; pixels];
+        for m in 0..self.m {
+            acc.fill(self.bias[m]);
+            let row = &self.weights[m * self.k..(m + 1) * self.k];
+            for (&w, xs) in row.iter().zip(x.chunks_exact(pixels)) {
+                for (a, &v) in acc.iter_mut().zip(xs) {
+                    *a = a.wrapping_add(w as i32 * v as i32);
+                }
+            }
+            let dst = &mut out[m * pixels..(m + 1) * pixels];
+            for (d, &a) in dst.iter_mut().zip(&acc) {
+                *d = requantize(a, self.scale[m], self.zero_point);
+            }
+        }
+    }
+}
+
+/// `saturate_i8(round_half_even(f32(acc) · scale) + zero_point)`, bounded before the
+/// conversion as [`crate::quantize::NativeQuantizeI8`] is.
+#[inline]
+pub fn requantize(acc: i32, scale: f32, zero_point: i32) -> i8 {
+    let q = (acc as f32 * scale).round_ties_even().clamp(-1e9, 1e9) as i32;
+    q.saturating_add(zero_point).clamp(-128, 127) as i8
+}
+
+/// Which variant [`Pointwise::run`] takes on this CPU (for benchmark reports).
+pub fn variant() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2::available() {
+            return "avx2 vpmaddwd";
+        }
+    }
+    "baseline"
+}
+
+/// Whether this CPU has the AVX2 kernel: what the rewrite asks before it replaces tract's
+/// quantized matmul (tract's own NEON and VNNI int8 kernels are left where they exist).
+pub fn accelerated() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx2::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{Pointwise, PIXELS, ROWS};
+    use core::arch::x86_64::*;
+    use std::cell::RefCell;
+
+    thread_local! {
+        /// The packed image of the current call, reused between calls.
+        pub static SCRATCH: RefCell<Vec<i16>> = const { RefCell::new(Vec::new()) };
+    }
+
+    pub fn available() -> bool {
+        std::is_x86_feature_detected!("avx2")
+    }
+
+    /// Packs `x` (`k × pixels`) as pixel blocks of [`PIXELS`], each a run of `pairs`
+    /// vectors of 16 i16: `x[2j][p], x[2j+1][p]` for the block's 8 pixels (zeros past the
+    /// last pixel and past the last channel).
+    fn pack(k: usize, pixels: usize, x: &[i8], packed: &mut Vec<i16>) {
+        let pairs = k.div_ceil(2);
+        let blocks = pixels.div_ceil(PIXELS);
+        packed.clear();
+        packed.resize(blocks * pairs * 2 * PIXELS, 0);
+        for (kk, row) in x.chunks_exact(pixels).enumerate() {
+            let (pair, half) = (kk / 2, kk % 2);
+            for (p, &v) in row.iter().enumerate() {
+                let (block, lane) = (p / PIXELS, p % PIXELS);
+                packed[(block * pairs + pair) * 2 * PIXELS + 2 * lane + half] = v as i16;
+            }
+        }
+    }
+
+    /// # Safety
+    /// The CPU has AVX2; `x.len() == k · pixels` and `out.len() == m · pixels`.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn run(
+        pw: &Pointwise,
+        pixels: usize,
+        x: &[i8],
+        out: &mut [i8],
+        scratch: &mut Vec<i16>,
+    ) {
+        pack(pw.k, pixels, x, scratch);
+        let pairs = pw.k.div_ceil(2);
+        let blocks = pixels.div_ceil(PIXELS);
+        for tile in 0..pw.m.div_ceil(ROWS) {
+            let w = &pw.packed[tile * pairs * ROWS..(tile + 1) * pairs * ROWS];
+            let mut block = 0;
+            while block + 2 <= blocks {
+                // SAFETY: blocks `block` and `block + 1` are inside the packed image.
+                unsafe { run_tile::<2>(pw, tile, block, w, scratch, pixels, out) };
+                block += 2;
+            }
+            if block < blocks {
+                // SAFETY: as above, for the last block.
+                unsafe { run_tile::<1>(pw, tile, block, w, scratch, pixels, out) };
+            }
+        }
+    }
+
+    /// Output channels `tile·ROWS ..` (those below `m`) for `B` pixel blocks from `block`.
+    ///
+    /// # Safety
+    /// AVX2; `packed` holds the blocks `block .. block + B` of [`pack`]'s layout for
+    /// `pw.k`; `w` is `tile`'s slice of `pw.packed`; `out` is `m × pixels`.
+    #[inline(always)]
+    unsafe fn run_tile<const B: usize>(
+        pw: &Pointwise,
+        tile: usize,
+        block: usize,
+        w: &[i32],
+        packed: &[i16],
+        pixels: usize,
+        out: &mut [i8],
+    ) {
+        let pairs = pw.k.div_ceil(2);
+        let rows = (pw.m - tile * ROWS).min(ROWS);
+        debug_assert!(packed.len() >= (block + B) * pairs * 2 * PIXELS);
+        debug_assert_eq!(w.len(), pairs * ROWS);
+        let mut acc = [[_mm256_setzero_si256(); B]; ROWS];
+        for (r, row) in acc.iter_mut().enumerate().take(rows) {
+            *row = [_mm256_set1_epi32(pw.bias[tile * ROWS + r]); B];
+        }
+        let base = packed.as_ptr().add(block * pairs * 2 * PIXELS);
+        let wp = w.as_ptr();
+        for j in 0..pairs {
+            let mut xs = [_mm256_setzero_si256(); B];
+            for (b, v) in xs.iter_mut().enumerate() {
+                // SAFETY: block `block + b`, pair `j`: inside `packed` (checked above).
+                *v = _mm256_loadu_si256(base.add((b * pairs + j) * 2 * PIXELS) as *const __m256i);
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                // SAFETY: `j < pairs`, `r < ROWS`: inside `w`.
+                let wv = _mm256_set1_epi32(*wp.add(j * ROWS + r));
+                for (a, &v) in row.iter_mut().zip(&xs) {
+                    *a = _mm256_add_epi32(*a, _mm256_madd_epi16(v, wv));
+                }
+            }
+        }
+        let zp = _mm256_set1_epi32(pw.zero_point);
+        let (lo, hi) = (_mm256_set1_ps(-1e9), _mm256_set1_ps(1e9));
+        for (r, row) in acc.iter().enumerate().take(rows) {
+            let m = tile * ROWS + r;
+            let scale = _mm256_set1_ps(pw.scale[m]);
+            for (b, &a) in row.iter().enumerate() {
+                let f = _mm256_mul_ps(_mm256_cvtepi32_ps(a), scale);
+                // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
+                let q = _mm256_cvtps_epi32(_mm256_max_ps(_mm256_min_ps(f, hi), lo));
+                let q = _mm256_add_epi32(q, zp);
+                // Saturating packs: the clamp to i8. Lanes 0–3 end up in the low 32 bits
+                // of the low half, lanes 4–7 in those of the high half.
+                let q16 = _mm256_packs_epi32(q, q);
+                let q8 = _mm256_packs_epi16(q16, q16);
+                let low = _mm_cvtsi128_si32(_mm256_castsi256_si128(q8)) as u32;
+                let high = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(q8)) as u32;
+                let bytes = (low as u64 | (high as u64) << 32).to_le_bytes();
+                let start = (block + b) * PIXELS;
+                let n = (pixels - start).min(PIXELS);
+                let dst = &mut out[m * pixels + start..m * pixels + start + n];
+                for (d, &v) in dst.iter_mut().zip(&bytes) {
+                    *d = v as i8;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
+
+    /// A case: sizes, the raw int8 operands and quantization parameters.
+    struct Case {
+        m: usize,
+        k: usize,
+        pixels: usize,
+        x: Vec<i8>,
+        w: Vec<i8>,
+        w0: Vec<i32>,
+        bias: Vec<i32>,
+        x0: i32,
+        scale: Vec<f32>,
+        y0: i32,
+    }
+
+    impl Case {
+        fn random(m: usize, k: usize, pixels: usize, seed: u64, extremes: bool) -> Case {
+            let mut rng = SplitMix64::seed_from_u64(seed);
+            let byte = |rng: &mut SplitMix64| {
+                if extremes {
+                    [-128i8, 127, -127, 0][(rng.next_u64() % 4) as usize]
+                } else {
+                    rng.next_u64() as i8
+                }
+            };
+            let x = (0..k * pixels).map(|_| byte(&mut rng)).collect();
+            let w = (0..m * k).map(|_| byte(&mut rng)).collect();
+            let w0 = (0..m).map(|_| (rng.next_u64() % 5) as i32 - 2).collect();
+            let bias = (0..m)
+                .map(|_| (rng.next_u64() % 20_001) as i32 - 10_000)
+                .collect();
+            // Scales that round ties (powers of two), saturate, or scale down evenly.
+            let scale = (0..m)
+                .map(|_| match rng.next_u64() % 4 {
+                    0 => 0.5,
+                    1 => 0.25,
+                    2 => 1.0 / (1 + rng.next_u64() % 4000) as f32,
+                    _ => 0.05 * ((rng.next_u64() % 1000) as f32 / 1000.0 + 0.01),
+                })
+                .collect();
+            let x0 = (rng.next_u64() % 256) as i32 - 128;
+            let y0 = (rng.next_u64() % 256) as i32 - 128;
+            Case {
+                m,
+                k,
+                pixels,
+                x,
+                w,
+                w0,
+                bias,
+                x0,
+                scale,
+                y0,
+            }
+        }
+
+        fn op(&self) -> Pointwise {
+            let weights = (0..self.m * self.k)
+                .map(|i| (self.w[i] as i32 - self.w0[i / self.k]) as i16)
+                .collect();
+            Pointwise::new(
+                self.m,
+                self.k,
+                weights,
+                &self.bias,
+                self.x0,
+                self.scale.clone(),
+                self.y0,
+            )
+            .unwrap()
+        }
+
+        /// The definition, term by term, as tract's ops compute it: i64 sums, then
+        /// `round_ties_even(|acc| · s) · sign(acc)`, the zero point and the clamp.
+        fn reference(&self) -> Vec<i8> {
+            let mut out = vec![0i8; self.m * self.pixels];
+            for m in 0..self.m {
+                for p in 0..self.pixels {
+                    let mut acc = self.bias[m] as i64;
+                    for k in 0..self.k {
+                        let x = self.x[k * self.pixels + p] as i64 - self.x0 as i64;
+                        let w = self.w[m * self.k + k] as i64 - self.w0[m] as i64;
+                        acc += x * w;
+                    }
+                    let acc = acc as i32 as f32;
+                    let q = ((acc.abs() * self.scale[m]).round_ties_even() * acc.signum()) as i32;
+                    out[m * self.pixels + p] = (q + self.y0).clamp(-128, 127) as i8;
+                }
+            }
+            out
+        }
+    }
+
+    /// Every variant this CPU runs, against the reference.
+    fn check(case: &Case) {
+        let op = case.op();
+        let want = case.reference();
+        let mut got = vec![0i8; want.len()];
+        op.run_baseline(case.pixels, &case.x, &mut got);
+        assert_eq!(got, want, "baseline, m {} k {} p {}", case.m, case.k, case.pixels);
+        #[cfg(target_arch = "x86_64")]
+        if avx2::available() {
+            let mut got = vec![0i8; want.len()];
+            let mut scratch = Vec::new();
+            // SAFETY: the CPU has AVX2; the sizes are the case's.
+            unsafe { avx2::run(&op, case.pixels, &case.x, &mut got, &mut scratch) };
+            assert_eq!(got, want, "avx2, m {} k {} p {}", case.m, case.k, case.pixels);
+        }
+        let mut got = vec![0i8; want.len()];
+        op.run(case.pixels, &case.x, &mut got).unwrap();
+        assert_eq!(got, want, "dispatch");
+    }
+
+    #[test]
+    fn every_variant_matches_the_definition_on_tile_edges() {
+        // Channel counts off the 4-row tiles, odd depths (a half pair), pixel counts off
+        // the 8-pixel blocks and the 2-block tiles, and the bundled model's shapes.
+        let shapes: &[(usize, usize, usize)] = if cfg!(miri) {
+            &[(5, 3, 9), (4, 2, 17), (1, 1, 1)]
+        } else {
+            &[
+                (1, 1, 1),
+                (3, 5, 7),
+                (4, 2, 8),
+                (5, 3, 9),
+                (7, 17, 16),
+                (8, 16, 24),
+                (9, 31, 49),
+                (40, 144, 49),
+                (13, 64, 196),
+                (240, 40, 33),
+            ]
+        };
+        for (i, &(m, k, p)) in shapes.iter().enumerate() {
+            for extremes in [false, true] {
+                check(&Case::random(m, k, p, i as u64 * 2 + extremes as u64, extremes));
+            }
+        }
+    }
+
+    #[test]
+    fn variant_is_the_cpus() {
+        #[cfg(target_arch = "x86_64")]
+        let want = if std::is_x86_feature_detected!("avx2") {
+            "avx2 vpmaddwd"
+        } else {
+            "baseline"
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let want = "baseline";
+        assert_eq!(variant(), want);
+        assert_eq!(accelerated(), want != "baseline");
+    }
+
+    #[test]
+    fn wrong_sizes_are_refused() {
+        let op = Case::random(3, 4, 5, 7, false).op();
+        let mut out = vec![0i8; 15];
+        assert!(op.run(5, &[0; 19], &mut out).is_err());
+        assert!(op.run(5, &[0; 20], &mut [0; 14]).is_err());
+        assert!(op.run(5, &[0; 20], &mut out).is_ok());
+        assert!(op.run(0, &[], &mut []).is_ok());
+        assert!(Pointwise::new(0, 4, vec![], &[], 0, vec![], 0).is_none());
+        assert!(Pointwise::new(1, 2, vec![1, 256], &[0], 0, vec![1.0], 0).is_none());
+        assert!(Pointwise::new(1, 2, vec![1, 2], &[0], 0, vec![f32::NAN], 0).is_none());
+        assert!(Pointwise::new(1, 2, vec![1, 2], &[0], 0, vec![1.0, 1.0], 0).is_none());
+        assert!(Pointwise::new(1, 2, vec![1, 2], &[0], 200, vec![1.0], 0).is_none());
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: if cfg!(miri) { 4 } else { 128 },
+            ..Default::default()
+        })]
+        #[test]
+        fn every_variant_matches_the_definition(
+            m in 1usize..=if cfg!(miri) { 6 } else { 20 },
+            k in 1usize..=if cfg!(miri) { 5 } else { 40 },
+            pixels in 1usize..=if cfg!(miri) { 18 } else { 60 },
+            seed in proptest::prelude::any::<u64>(),
+            extremes in proptest::prelude::any::<bool>(),
+        ) {
+            check(&Case::random(m, k, pixels, seed, extremes));
+        }
+    }
+}
