@@ -208,11 +208,11 @@ fn rectified_oblique_beats_as_shot_and_int8_holds_on_unseen_splits() {
 }
 
 /// Our tract graph rewrites (`ceusp_encoder::rewrite`) change how the work is laid
-/// out, not what is computed. All rewrites but the native depthwise kernel give the very
-/// same descriptors as stock tract (bit for bit); that kernel sums in another order, so
-/// with it the descriptors move at the level of float rounding (and, in the int8 model,
-/// of the odd activation that lands on the other side of a rounding step: measured max
-/// |Δ| 3e-7 for f32, 8e-5 for int8). Each rewrite fires where it should.
+/// out, not what is computed. In the int8 models every rewrite gives the very same
+/// descriptors as stock tract, bit for bit (the native depthwise kernel rounds as tract
+/// there, the native quantized 1×1 conv computes tract's integers). In the f32 models the
+/// native depthwise kernel fuses multiply-adds, so with it the descriptors move at the
+/// level of float rounding (measured max |Δ| 3e-7). Each rewrite fires where it should.
 #[test]
 fn graph_rewrites_keep_the_descriptors() {
     let items = sample(12);
@@ -256,9 +256,13 @@ fn graph_rewrites_keep_the_descriptors() {
             )
         );
 
-        let tolerance = if precision == "f32" { 1e-5 } else { 2e-3 };
+        let (tolerance, min_cosine) = if precision == "f32" {
+            (1e-5, 0.99999)
+        } else {
+            (0.0, 1.0 - 1e-9)
+        };
         assert_same_descriptors(
-            precision, &items, &stock, &layout, &ours, tolerance, 0.99999,
+            precision, &items, &stock, &layout, &ours, tolerance, min_cosine,
         );
     }
 }
@@ -269,23 +273,31 @@ fn graph_rewrites_keep_the_descriptors() {
 fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
     let items = sample(24);
     for precision in ["f32", "int8"] {
-        let (stock, layout, ours) = rewrite_encoders(&model(precision));
-        println!(
-            "new model, {precision}: exact rewrites {:?}; all {:?}",
-            layout.rewrites_applied(),
-            ours.rewrites_applied()
-        );
-        // In this int8 graph a float depthwise conv feeds requantizations: the native
-        // kernel's reordered sums (3.6e-7 in f32) flip the odd int8 step downstream, and
-        // such a flip moves a descriptor component by up to 2e-2 (measured 1.84e-2, min
-        // centred cosine 0.9944, the size of the int8 model's own noise). So int8 is held
-        // to the retrieval-level bound only.
-        let tolerance = if precision == "f32" {
-            1e-5
+        let (stock, exact, ours) = rewrite_encoders(&model(precision));
+        let (e, a) = (exact.rewrites_applied(), ours.rewrites_applied());
+        println!("new model, {precision}: exact rewrites {e:?}; all {a:?}");
+        if precision == "int8" {
+            // Every depthwise conv but the four stride-2 ones runs natively, and the 28
+            // pointwise convs with per-channel scales where the CPU has our int8 kernel.
+            assert_eq!(a.native_depthwise, 12, "{a:?}");
+            let want = if ceusp_encoder::pointwise::kernel::accelerated() {
+                28
+            } else {
+                0
+            };
+            assert_eq!(e.native_pointwise, want, "{e:?}");
+        }
+        // Bit for bit in int8: a float depthwise conv there feeds requantizations, where a
+        // last-bit change flips the odd int8 step (which moved a descriptor component by up
+        // to 1.8e-2 when the kernel fused multiply-adds there).
+        let (tolerance, min_cosine) = if precision == "f32" {
+            (1e-5, 0.99999)
         } else {
-            f32::INFINITY
+            (0.0, 1.0 - 1e-9)
         };
-        assert_same_descriptors(precision, &items, &stock, &layout, &ours, tolerance, 0.99);
+        assert_same_descriptors(
+            precision, &items, &stock, &exact, &ours, tolerance, min_cosine,
+        );
     }
 }
 

@@ -130,11 +130,17 @@ fn optimize_with(
         check_codegen_passes(&pass_names(&codegen))?;
     }
     model.declutter()?;
+    // The requantization scales of tract's own plan, for `native_pointwise`.
+    let scales = if rewrites.native_pointwise && pointwise::kernel::accelerated() {
+        Arc::new(TractScales::of(&model)?)
+    } else {
+        Arc::new(TractScales::default())
+    };
     // tract's codegen passes; ours go in before its axis merge (index 1), except the
     // last one, which goes after its fusions.
     const TRACT_PASSES: usize = TRACT_CODEGEN_PASSES.len();
     let mut added = 0;
-    let mut add_at = |on: bool, rule: Rule, last: bool| {
+    let mut add_at = |on: bool, rule: Arc<DynRule>, last: bool| {
         let pass = RulePass {
             rule,
             applied: Arc::new(AtomicUsize::new(0)),
@@ -148,7 +154,7 @@ fn optimize_with(
         }
         applied
     };
-    let mut add = |on: bool, rule: Rule| add_at(on, rule, false);
+    let mut add = |on: bool, rule: Rule| add_at(on, Arc::new(rule), false);
     let merged = add(
         rewrites.merge_quantized_spatial_axes,
         merge_quantized_spatial_axes,
@@ -159,10 +165,16 @@ fn optimize_with(
     // `depthwise_channels_last` sees them.
     let native = add(rewrites.native_depthwise, native_depthwise);
     // Before the spatial-axis merge, which would otherwise take these einsums first.
-    let pointwise = add(rewrites.native_pointwise, native_pointwise);
+    let pointwise = add_at(
+        rewrites.native_pointwise,
+        Arc::new(move |model: &TypedModel, node: &TypedNode| {
+            native_pointwise(model, node, &scales)
+        }),
+        false,
+    );
     // After tract's fusions, on the quantizers they leave.
-    let quantize = add_at(rewrites.native_quantize, native_quantize, true);
-    let lut = add_at(rewrites.native_lut, native_lut, true);
+    let quantize = add_at(rewrites.native_quantize, Arc::new(native_quantize), true);
+    let lut = add_at(rewrites.native_lut, Arc::new(native_lut), true);
     model.optimize_with_session(&mut codegen.session())?;
     let applied = Applied {
         merged_quantized_einsums: merged.load(Ordering::Relaxed),
@@ -238,13 +250,25 @@ pub fn check_codegen_passes(found: &[String]) -> Result<(), PassListMismatch> {
 /// One rewrite: the patch for one node, or `None` to leave the node as it is.
 type Rule = fn(&TypedModel, &TypedNode) -> TractResult<Option<TypedModelPatch>>;
 
-/// A [`Rule`] as an optimizer pass: patches the first node (in evaluation order) the
+/// A rule that may hold data (what the optimizer pass runs).
+type DynRule =
+    dyn Fn(&TypedModel, &TypedNode) -> TractResult<Option<TypedModelPatch>> + Send + Sync;
+
+/// A rule as an optimizer pass: patches the first node (in evaluation order) the
 /// rule takes, counting the patches. Each rule's patch comes from [`patch_once`], so a
 /// later declutter that undoes it cannot make the optimizer loop.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 struct RulePass {
-    rule: Rule,
+    rule: Arc<DynRule>,
     applied: Arc<AtomicUsize>,
+}
+
+impl std::fmt::Debug for RulePass {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RulePass")
+            .field("applied", &self.applied)
+            .finish_non_exhaustive()
+    }
 }
 
 impl TypedPass for RulePass {
@@ -623,7 +647,11 @@ pub fn native_depthwise(
     // multiply-adds flipped enough int8 steps there to cost the EfficientNet-Lite0 int8
     // model 1.17 points of R@1 on the 600-query sim split, so there the kernel rounds as
     // tract does, and the descriptors are tract's.
-    let op = if is_quantized(model) { op.unfused() } else { op };
+    let op = if is_quantized(model) {
+        op.unfused()
+    } else {
+        op
+    };
     replace_unary("native-depthwise", model, node, op)
 }
 
@@ -631,12 +659,18 @@ pub fn native_depthwise(
 /// ONNX `QLinearConv`: activation, `[O, I]` kernel, bias, then the six zero points and
 /// scales, all constant) by [`NativePointwiseI8`], when the CPU has its AVX2 kernel.
 ///
+/// The requantization scales are those of tract's own plan for the same graph
+/// ([`TractScales`]): tract folds `x_scale · w_scale / y_scale` either as written or, when
+/// its declutter gets to the division first, as a product with the reciprocal, and the
+/// two differ in the last bit for some channels, enough to flip the odd int8 step.
+///
 /// Only per-channel combined scales: for a uniform one tract requantizes with a
 /// fixed-point multiplier (`QScale`) instead of the `f32` multiply the op reproduces, so
 /// those einsums stay tract's.
 pub fn native_pointwise(
     model: &TypedModel,
     node: &TypedNode,
+    scales: &TractScales,
 ) -> TractResult<Option<TypedModelPatch>> {
     let Some(op) = node.op_as::<EinSum>() else {
         return Ok(None);
@@ -725,11 +759,18 @@ pub fn native_pointwise(
     ) else {
         return Ok(None);
     };
-    // tract's `combine_scales`: (a_scale · b_scale) / c_scale, in f32.
-    let scale: Vec<f32> = w_scale.iter().map(|&s| x_scale[0] * s / y_scale[0]).collect();
-    if scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
+    let Some(scale) = scales.get(&node.name).filter(|s| s.len() == m) else {
+        return Ok(None);
+    };
+    // The plan's scales are the scales of this node (either way of folding them).
+    let close = scale.iter().zip(&w_scale).all(|(&s, &w)| {
+        let want = x_scale[0] * w / y_scale[0];
+        (s - want).abs() <= want.abs() * 1e-6
+    });
+    if !close || scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
         return Ok(None);
     }
+    let scale = scale.to_vec();
     let at = |v: &[i32], i: usize| if v.len() == 1 { v[0] } else { v[i] };
     let mut weights = Vec::with_capacity(m * k);
     for o in 0..m {
@@ -755,6 +796,39 @@ pub fn native_pointwise(
         output_type: y.datum_type,
     };
     replace_unary("native-pointwise", model, node, op)
+}
+
+/// The combined requantization scale of each quantized einsum in tract's own plan, by
+/// einsum name: the constant tract's lowering names `{einsum}.abc_scales`.
+#[derive(Clone, Debug, Default)]
+pub struct TractScales(std::collections::HashMap<String, Vec<f32>>);
+
+impl TractScales {
+    /// Runs tract's codegen on a copy of the decluttered `model` and collects the scales.
+    pub fn of(model: &TypedModel) -> TractResult<TractScales> {
+        let mut plan = model.clone();
+        plan.optimize_with_session(&mut Optimizer::codegen().session())?;
+        let mut scales = std::collections::HashMap::new();
+        for node in plan.nodes() {
+            let (Some(einsum), Some(c)) = (
+                node.name.strip_suffix(".abc_scales"),
+                node.op_as::<tract_onnx::tract_core::ops::konst::Const>(),
+            ) else {
+                continue;
+            };
+            if let Ok(view) = c.val().try_as_plain_ram() {
+                if let Ok(v) = view.as_slice::<f32>() {
+                    scales.insert(einsum.to_string(), v.to_vec());
+                }
+            }
+        }
+        Ok(TractScales(scales))
+    }
+
+    /// The scales of the einsum `name`, if tract's plan has them.
+    pub fn get(&self, name: &str) -> Option<&[f32]> {
+        self.0.get(name).map(Vec::as_slice)
+    }
 }
 
 /// Replaces tract's element-wise `QuantizeLinearI8` (f32 in) by [`NativeQuantizeI8`]:

@@ -340,10 +340,11 @@ fn unfused_variants() -> Vec<(&'static str, bool, Image)> {
         Slices { x, w, b }
     }
     #[allow(unused_mut)]
-    let mut v: Vec<(&'static str, bool, Image)> = vec![("baseline unfused", false, |g, x, w, b, out| {
-        assert_eq!(Some(out.len()), g.output_len());
-        image::<false>(g, sized(g, x, w, b), out)
-    })];
+    let mut v: Vec<(&'static str, bool, Image)> =
+        vec![("baseline unfused", false, |g, x, w, b, out| {
+            assert_eq!(Some(out.len()), g.output_len());
+            image::<false>(g, sized(g, x, w, b), out)
+        })];
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") {

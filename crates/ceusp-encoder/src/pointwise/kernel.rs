@@ -14,18 +14,32 @@
 //! (`f32` multiply, ties to even), the zero point and the clamp, each a pass over the i32
 //! result. `x0` is folded into the bias when the op is built (`bias − x0 · Σ_k w`).
 //!
-//! The AVX2 variant widens both operands to i16 and multiplies with `vpmaddwd` (16
-//! products per instruction, summed in pairs into i32): exact for every i8 input, unlike
-//! `vpmaddubsw`, whose u8 × i8 pair sums saturate at ±32767. Pixels go in blocks of 8
-//! (one register of i32 sums), two blocks by [`ROWS`] output channels per tile; the image
-//! is packed once per call with input channels interleaved in pairs. The baseline variant
-//! (every other CPU) is the plain loop.
+//! Variants, picked at run time:
+//! - **AVX-512 VNNI** (`vpdpbusd`: 64 u8 × i8 products per instruction, summed in fours
+//!   into i32 without saturation). The input is offset to u8 (`x + 128`, folded into the
+//!   bias as `−128 · Σ_k w`); weights must fit i8 after their zero point is removed (the
+//!   symmetric weights of our recipes do). Pixels in blocks of 16, input channels in
+//!   fours, tiles of [`VNNI_ROWS`] channels × 2 blocks.
+//! - **AVX2** widens both operands to i16 and multiplies with `vpmaddwd` (16 products per
+//!   instruction, summed in pairs into i32): exact for every i8 input, unlike
+//!   `vpmaddubsw`, whose u8 × i8 pair sums saturate at ±32767. Pixels in blocks of 8,
+//!   input channels in pairs, tiles of [`ROWS`] channels × 2 blocks.
+//! - The baseline (every other CPU) is the plain loop.
+//!
+//! Each packs the image once per call in its layout; the weights are packed when the op
+//! is built.
 
 /// Output channels per tile of the AVX2 kernel (8 accumulators with two pixel blocks).
 pub const ROWS: usize = 4;
 
 /// Pixels per block: one 256-bit register of i32 sums.
 pub const PIXELS: usize = 8;
+
+/// Output channels per tile of the VNNI kernel (16 accumulators with two pixel blocks).
+pub const VNNI_ROWS: usize = 8;
+
+/// Pixels per block of the VNNI kernel: one 512-bit register of i32 sums.
+pub const VNNI_PIXELS: usize = 16;
 
 /// One quantized 1×1 convolution: the weights with their zero points removed, the
 /// folded bias and the requantization, packed for the kernels when it is built.
@@ -46,6 +60,10 @@ pub struct Pointwise {
     /// The AVX2 kernel's weights: per tile of [`ROWS`] channels (zero rows past `m`), per
     /// pair of input channels, [`ROWS`] × two i16 (`w[2j]` low, `w[2j+1]` high).
     packed: Vec<i32>,
+    /// The VNNI kernel's weights and bias, when every weight fits i8: per tile of
+    /// [`VNNI_ROWS`] channels, per four input channels, [`VNNI_ROWS`] × four i8; the bias
+    /// less `128 · Σ_k w` for the input's offset to u8.
+    vnni: Option<(Vec<i32>, Vec<i32>)>,
 }
 
 /// The slices given to [`Pointwise::run`] do not fit its shape.
@@ -109,6 +127,7 @@ impl Pointwise {
             };
             *slot = (at(2 * pair) | (at(2 * pair + 1) << 16)) as i32;
         }
+        let vnni = vnni_weights(m, k, &weights, &bias);
         Some(Pointwise {
             m,
             k,
@@ -117,7 +136,13 @@ impl Pointwise {
             scale,
             zero_point: y0,
             packed,
+            vnni,
         })
+    }
+
+    /// The combined scale per output channel.
+    pub fn scale(&self) -> &[f32] {
+        &self.scale
     }
 
     /// One image: `x` is `k × pixels` (channel-first), `out` is `m × pixels`.
@@ -135,6 +160,13 @@ impl Pointwise {
         }
         #[cfg(target_arch = "x86_64")]
         {
+            if let (true, Some(vnni)) = (vnni::available(), &self.vnni) {
+                vnni::SCRATCH.with_borrow_mut(|scratch| {
+                    // SAFETY: the CPU has AVX-512 VNNI; the slices were checked.
+                    unsafe { vnni::run(self, vnni, pixels, x, out, scratch) }
+                });
+                return Ok(());
+            }
             if avx2::available() {
                 avx2::SCRATCH.with_borrow_mut(|scratch| {
                     // SAFETY: the CPU has AVX2; the slices were checked against the shape.
@@ -166,6 +198,42 @@ impl Pointwise {
     }
 }
 
+/// The VNNI layout of `weights` (`m × k`, zero points removed) and its bias, or `None`
+/// when a weight does not fit i8.
+fn vnni_weights(m: usize, k: usize, weights: &[i16], bias: &[i32]) -> Option<(Vec<i32>, Vec<i32>)> {
+    if weights.iter().any(|&w| i8::try_from(w).is_err()) {
+        return None;
+    }
+    let quads = k.div_ceil(4);
+    let tiles = m.div_ceil(VNNI_ROWS);
+    let mut packed = vec![0i32; tiles * quads * VNNI_ROWS];
+    for (i, slot) in packed.iter_mut().enumerate() {
+        let (tile, rest) = (i / (quads * VNNI_ROWS), i % (quads * VNNI_ROWS));
+        let (quad, r) = (rest / VNNI_ROWS, rest % VNNI_ROWS);
+        let row = tile * VNNI_ROWS + r;
+        if row >= m {
+            continue;
+        }
+        let mut bytes = [0u8; 4];
+        for (j, b) in bytes.iter_mut().enumerate() {
+            let kk = quad * 4 + j;
+            if kk < k {
+                *b = weights[row * k + kk] as i8 as u8;
+            }
+        }
+        *slot = i32::from_le_bytes(bytes);
+    }
+    let bias = bias
+        .iter()
+        .zip(weights.chunks_exact(k))
+        .map(|(&b, row)| {
+            let sum = row.iter().fold(0i32, |s, &w| s.wrapping_add(w as i32));
+            b.wrapping_sub(sum.wrapping_mul(128))
+        })
+        .collect();
+    Some((packed, bias))
+}
+
 /// `saturate_i8(round_half_even(f32(acc) · scale) + zero_point)`, bounded before the
 /// conversion as [`crate::quantize::NativeQuantizeI8`] is.
 #[inline]
@@ -174,10 +242,14 @@ pub fn requantize(acc: i32, scale: f32, zero_point: i32) -> i8 {
     q.saturating_add(zero_point).clamp(-128, 127) as i8
 }
 
-/// Which variant [`Pointwise::run`] takes on this CPU (for benchmark reports).
+/// Which variant [`Pointwise::run`] takes on this CPU for weights that fit i8 (for
+/// benchmark reports).
 pub fn variant() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
+        if vnni::available() {
+            return "avx512vnni vpdpbusd";
+        }
         if avx2::available() {
             return "avx2 vpmaddwd";
         }
@@ -325,6 +397,171 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod vnni {
+    use super::{Pointwise, VNNI_PIXELS, VNNI_ROWS};
+    use core::arch::x86_64::*;
+    use std::cell::RefCell;
+
+    thread_local! {
+        /// The packed image of the current call, reused between calls.
+        pub static SCRATCH: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
+    }
+
+    pub fn available() -> bool {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512vnni")
+    }
+
+    /// Packs `x` (`k × pixels`, i8) offset to u8, as pixel blocks of [`VNNI_PIXELS`], each
+    /// a run of `quads` groups of 64 bytes: for each of the block's 16 pixels, its four
+    /// input channels `4q .. 4q + 4` (128, the offset zero, past the last pixel and
+    /// channel; the weights there are zero).
+    ///
+    /// # Safety
+    /// The CPU has SSE2 (every x86-64 does); `x.len() == k · pixels`.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    unsafe fn pack(k: usize, pixels: usize, x: &[i8], packed: &mut Vec<u8>) {
+        let quads = k.div_ceil(4);
+        let blocks = pixels.div_ceil(VNNI_PIXELS);
+        packed.clear();
+        packed.resize(blocks * quads * 4 * VNNI_PIXELS, 128);
+        let full_blocks = pixels / VNNI_PIXELS;
+        let full_quads = k / 4;
+        let flip = _mm_set1_epi8(-128);
+        for q in 0..full_quads {
+            let rows: [&[i8]; 4] =
+                core::array::from_fn(|j| &x[(4 * q + j) * pixels..(4 * q + j + 1) * pixels]);
+            for b in 0..full_blocks {
+                let at = b * VNNI_PIXELS;
+                // SAFETY: 16 bytes from `at` are inside each row (a full block).
+                let [r0, r1, r2, r3] = rows.map(|r| unsafe {
+                    _mm_xor_si128(_mm_loadu_si128(r.as_ptr().add(at) as *const __m128i), flip)
+                });
+                let (ab_lo, ab_hi) = (_mm_unpacklo_epi8(r0, r1), _mm_unpackhi_epi8(r0, r1));
+                let (cd_lo, cd_hi) = (_mm_unpacklo_epi8(r2, r3), _mm_unpackhi_epi8(r2, r3));
+                let quad = [
+                    _mm_unpacklo_epi16(ab_lo, cd_lo),
+                    _mm_unpackhi_epi16(ab_lo, cd_lo),
+                    _mm_unpacklo_epi16(ab_hi, cd_hi),
+                    _mm_unpackhi_epi16(ab_hi, cd_hi),
+                ];
+                let dst = &mut packed[(b * quads + q) * 64..(b * quads + q + 1) * 64];
+                for (i, v) in quad.iter().enumerate() {
+                    // SAFETY: 16 bytes at `16 i` of the 64-byte group.
+                    unsafe { _mm_storeu_si128(dst.as_mut_ptr().add(16 * i) as *mut __m128i, *v) };
+                }
+            }
+        }
+        // The rest, one byte at a time: the last partial block and the last partial quad.
+        for (kk, row) in x.chunks_exact(pixels).enumerate() {
+            let (q, j) = (kk / 4, kk % 4);
+            let from = if q < full_quads {
+                full_blocks * VNNI_PIXELS
+            } else {
+                0
+            };
+            for (p, &v) in row.iter().enumerate().skip(from) {
+                let (b, lane) = (p / VNNI_PIXELS, p % VNNI_PIXELS);
+                packed[(b * quads + q) * 64 + 4 * lane + j] = (v as u8) ^ 0x80;
+            }
+        }
+    }
+
+    /// # Safety
+    /// The CPU has AVX-512 F, BW and VNNI; `x.len() == k · pixels`, `out.len() == m ·
+    /// pixels`; `weights` is `pw`'s VNNI layout.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn run(
+        pw: &Pointwise,
+        (weights, bias): &(Vec<i32>, Vec<i32>),
+        pixels: usize,
+        x: &[i8],
+        out: &mut [i8],
+        scratch: &mut Vec<u8>,
+    ) {
+        // SAFETY: AVX-512 F and BW are on; `x` is `k × pixels`.
+        unsafe { pack(pw.k, pixels, x, scratch) };
+        let quads = pw.k.div_ceil(4);
+        let blocks = pixels.div_ceil(VNNI_PIXELS);
+        for tile in 0..pw.m.div_ceil(VNNI_ROWS) {
+            let w = &weights[tile * quads * VNNI_ROWS..(tile + 1) * quads * VNNI_ROWS];
+            let mut block = 0;
+            while block + 2 <= blocks {
+                // SAFETY: blocks `block` and `block + 1` are inside the packed image.
+                unsafe { run_tile::<2>(pw, bias, tile, block, w, scratch, pixels, out) };
+                block += 2;
+            }
+            if block < blocks {
+                // SAFETY: as above, for the last block.
+                unsafe { run_tile::<1>(pw, bias, tile, block, w, scratch, pixels, out) };
+            }
+        }
+    }
+
+    /// Output channels `tile·VNNI_ROWS ..` (those below `m`) for `B` pixel blocks.
+    ///
+    /// # Safety
+    /// AVX-512 F, BW and VNNI; `packed` holds the blocks `block .. block + B` of
+    /// [`pack`]'s layout; `w` is `tile`'s slice of the VNNI weights; `out` is `m × pixels`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    unsafe fn run_tile<const B: usize>(
+        pw: &Pointwise,
+        bias: &[i32],
+        tile: usize,
+        block: usize,
+        w: &[i32],
+        packed: &[u8],
+        pixels: usize,
+        out: &mut [i8],
+    ) {
+        let quads = pw.k.div_ceil(4);
+        let rows = (pw.m - tile * VNNI_ROWS).min(VNNI_ROWS);
+        debug_assert!(packed.len() >= (block + B) * quads * 64);
+        debug_assert_eq!(w.len(), quads * VNNI_ROWS);
+        let mut acc = [[_mm512_setzero_si512(); B]; VNNI_ROWS];
+        for (r, row) in acc.iter_mut().enumerate().take(rows) {
+            *row = [_mm512_set1_epi32(bias[tile * VNNI_ROWS + r]); B];
+        }
+        // SAFETY (the loads below): inside `packed` and `w` by the contract above.
+        let base = unsafe { packed.as_ptr().add(block * quads * 64) };
+        let wp = w.as_ptr();
+        for q in 0..quads {
+            let mut xs = [_mm512_setzero_si512(); B];
+            for (b, v) in xs.iter_mut().enumerate() {
+                *v = unsafe { _mm512_loadu_si512(base.add((b * quads + q) * 64) as *const _) };
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let wv = _mm512_set1_epi32(unsafe { *wp.add(q * VNNI_ROWS + r) });
+                for (a, &v) in row.iter_mut().zip(&xs) {
+                    *a = _mm512_dpbusd_epi32(*a, v, wv);
+                }
+            }
+        }
+        let zp = _mm512_set1_epi32(pw.zero_point);
+        let (lo, hi) = (_mm512_set1_ps(-1e9), _mm512_set1_ps(1e9));
+        for (r, row) in acc.iter().enumerate().take(rows) {
+            let m = tile * VNNI_ROWS + r;
+            let scale = _mm512_set1_ps(pw.scale[m]);
+            for (b, &a) in row.iter().enumerate() {
+                let f = _mm512_mul_ps(_mm512_cvtepi32_ps(a), scale);
+                // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
+                let q = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
+                // `vpmovsdb`: the saturating narrowing, i.e. the clamp to i8.
+                let q8 = _mm512_cvtsepi32_epi8(_mm512_add_epi32(q, zp));
+                let mut bytes = [0i8; 16];
+                // SAFETY: 16 bytes into a 16-byte array.
+                unsafe { _mm_storeu_si128(bytes.as_mut_ptr() as *mut __m128i, q8) };
+                let start = (block + b) * VNNI_PIXELS;
+                let n = (pixels - start).min(VNNI_PIXELS);
+                out[m * pixels + start..m * pixels + start + n].copy_from_slice(&bytes[..n]);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -357,7 +594,17 @@ mod tests {
             };
             let x = (0..k * pixels).map(|_| byte(&mut rng)).collect();
             let w = (0..m * k).map(|_| byte(&mut rng)).collect();
-            let w0 = (0..m).map(|_| (rng.next_u64() % 5) as i32 - 2).collect();
+            // Symmetric weights (our recipes', which the VNNI kernel takes) or not.
+            let symmetric = seed % 2 == 0;
+            let w0 = (0..m)
+                .map(|_| {
+                    if symmetric {
+                        0
+                    } else {
+                        (rng.next_u64() % 5) as i32 - 2
+                    }
+                })
+                .collect();
             let bias = (0..m)
                 .map(|_| (rng.next_u64() % 20_001) as i32 - 10_000)
                 .collect();
@@ -423,24 +670,66 @@ mod tests {
         }
     }
 
-    /// Every variant this CPU runs, against the reference.
-    fn check(case: &Case) {
+    /// Every variant this CPU runs, against the reference; the names of those that ran.
+    fn check(case: &Case) -> Vec<&'static str> {
         let op = case.op();
         let want = case.reference();
         let mut got = vec![0i8; want.len()];
+        let mut ran = vec!["baseline"];
         op.run_baseline(case.pixels, &case.x, &mut got);
-        assert_eq!(got, want, "baseline, m {} k {} p {}", case.m, case.k, case.pixels);
+        assert_eq!(
+            got, want,
+            "baseline, m {} k {} p {}",
+            case.m, case.k, case.pixels
+        );
+        #[cfg(target_arch = "x86_64")]
+        if let (true, Some(weights)) = (vnni::available(), &op.vnni) {
+            let mut got = vec![0i8; want.len()];
+            let mut scratch = Vec::new();
+            // SAFETY: the CPU has AVX-512 VNNI; the sizes are the case's.
+            unsafe { vnni::run(&op, weights, case.pixels, &case.x, &mut got, &mut scratch) };
+            assert_eq!(
+                got, want,
+                "vnni, m {} k {} p {}",
+                case.m, case.k, case.pixels
+            );
+            ran.push("avx512vnni");
+        }
         #[cfg(target_arch = "x86_64")]
         if avx2::available() {
             let mut got = vec![0i8; want.len()];
             let mut scratch = Vec::new();
             // SAFETY: the CPU has AVX2; the sizes are the case's.
             unsafe { avx2::run(&op, case.pixels, &case.x, &mut got, &mut scratch) };
-            assert_eq!(got, want, "avx2, m {} k {} p {}", case.m, case.k, case.pixels);
+            assert_eq!(
+                got, want,
+                "avx2, m {} k {} p {}",
+                case.m, case.k, case.pixels
+            );
+            ran.push("avx2");
         }
         let mut got = vec![0i8; want.len()];
         op.run(case.pixels, &case.x, &mut got).unwrap();
         assert_eq!(got, want, "dispatch");
+        ran
+    }
+
+    /// The variants this CPU must run on symmetric weights, asked independently.
+    fn expected_variants() -> Vec<&'static str> {
+        #[allow(unused_mut)]
+        let mut v = vec!["baseline"];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512vnni")
+                && std::is_x86_feature_detected!("avx512bw")
+            {
+                v.push("avx512vnni");
+            }
+            if std::is_x86_feature_detected!("avx2") {
+                v.push("avx2");
+            }
+        }
+        v
     }
 
     #[test]
@@ -458,14 +747,22 @@ mod tests {
                 (7, 17, 16),
                 (8, 16, 24),
                 (9, 31, 49),
+                (17, 8, 32),
+                (8, 12, 16),
+                (9, 4, 47),
+                (16, 1152, 49),
                 (40, 144, 49),
                 (13, 64, 196),
                 (240, 40, 33),
             ]
         };
         for (i, &(m, k, p)) in shapes.iter().enumerate() {
-            for extremes in [false, true] {
-                check(&Case::random(m, k, p, i as u64 * 2 + extremes as u64, extremes));
+            for (j, extremes) in [(0, false), (1, false), (2, true), (3, true)] {
+                // Even seeds: symmetric weights, so every variant runs.
+                let ran = check(&Case::random(m, k, p, i as u64 * 4 + j, extremes));
+                if j % 2 == 0 {
+                    assert_eq!(ran, expected_variants());
+                }
             }
         }
     }
@@ -473,7 +770,11 @@ mod tests {
     #[test]
     fn variant_is_the_cpus() {
         #[cfg(target_arch = "x86_64")]
-        let want = if std::is_x86_feature_detected!("avx2") {
+        let want = if std::is_x86_feature_detected!("avx512vnni")
+            && std::is_x86_feature_detected!("avx512bw")
+        {
+            "avx512vnni vpdpbusd"
+        } else if std::is_x86_feature_detected!("avx2") {
             "avx2 vpmaddwd"
         } else {
             "baseline"

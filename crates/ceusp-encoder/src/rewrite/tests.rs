@@ -112,7 +112,7 @@ fn against_stock(
 /// leave the results as they were. Returns the patched model.
 fn rule_alone(
     model: &TypedModel,
-    rule: Rule,
+    rule: &DynRule,
     target: fn(&TypedNode) -> bool,
     range: f32,
     tolerance: f32,
@@ -184,7 +184,12 @@ fn int8_block() -> TypedModel {
 
 /// Quantizer and quantized 1×1 conv from `x` (`f32 [1,3,h,w]`) to `co` channels, weight
 /// zero point 1, weight scale `k_scale` (one, or one per output channel).
-fn wire_quantized_pointwise(m: &mut TypedModel, x: OutletId, co: usize, k_scale: Tensor) -> OutletId {
+fn wire_quantized_pointwise(
+    m: &mut TypedModel,
+    x: OutletId,
+    co: usize,
+    k_scale: Tensor,
+) -> OutletId {
     let ci = 3;
     let q = m
         .wire_node("quantize", quantize_linear_i8(20.0, -3), &[x])
@@ -193,7 +198,10 @@ fn wire_quantized_pointwise(m: &mut TypedModel, x: OutletId, co: usize, k_scale:
     let k = m
         .add_const("k", Tensor::from_shape(&[co, ci, 1, 1], &k).unwrap())
         .unwrap();
-    let bias: Vec<i32> = [5i32, -7, 0, 100, -300, 40, 1, -2].into_iter().take(co).collect();
+    let bias: Vec<i32> = [5i32, -7, 0, 100, -300, 40, 1, -2]
+        .into_iter()
+        .take(co)
+        .collect();
     let b = m.add_const("b", tensor1(&bias)).unwrap();
     let mut wires = vec![q, k, b];
     for (name, t) in [
@@ -318,7 +326,7 @@ fn merge_quantized_spatial_axes_on_a_quantized_pointwise_conv() {
     against_stock(&model, rule, |a| a.merged_quantized_einsums, 1, 8.0, 0.0);
     let patched = rule_alone(
         &model,
-        merge_quantized_spatial_axes,
+        &merge_quantized_spatial_axes,
         is_quantized_einsum,
         8.0,
         0.0,
@@ -355,14 +363,38 @@ fn native_pointwise_on_a_per_channel_quantized_pointwise_conv() {
         assert_eq!(has::<NativePointwiseI8>(&ours), fires, "{ours}");
     }
     if fires == 1 {
-        let patched = rule_alone(
-            &quantized_pointwise_per_channel(4, 6),
-            native_pointwise,
-            is_quantized_einsum,
-            8.0,
-            0.0,
-        );
+        let mut model = quantized_pointwise_per_channel(4, 6);
+        model.declutter().unwrap();
+        let scales = TractScales::of(&model).unwrap();
+        let rule = move |m: &TypedModel, n: &TypedNode| native_pointwise(m, n, &scales);
+        let patched = rule_alone(&model, &rule, is_quantized_einsum, 8.0, 0.0);
         assert_eq!(has::<NativePointwiseI8>(&patched), 1);
+    }
+    // The requantization scales are the very floats of tract's plan (its declutter turns
+    // the division by the output scale into a product with the reciprocal; a last-bit
+    // difference flips the odd int8 step).
+    if fires == 1 {
+        let model = quantized_pointwise_per_channel(4, 6);
+        let (stock, _) = optimized(&model, Rewrites::NONE);
+        let tracts = stock
+            .nodes()
+            .iter()
+            .find(|n| n.name.ends_with("abc_scales"))
+            .and_then(|n| n.op_as::<tract_onnx::tract_core::ops::konst::Const>())
+            .map(|c| c.val().clone())
+            .unwrap_or_else(|| panic!("no abc_scales in {stock}"));
+        let tracts = tracts.try_as_plain_ram().unwrap();
+        let (ours, _) = optimized(&model, rule);
+        let op = ours
+            .nodes()
+            .iter()
+            .find_map(|n| n.op_as::<NativePointwiseI8>())
+            .unwrap();
+        let bits = |v: &[f32]| v.iter().map(|s| s.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(op.conv.scale()),
+            bits(tracts.as_slice::<f32>().unwrap())
+        );
     }
     // One weight scale: tract requantizes with its fixed-point multiplier there, which
     // the op does not reproduce, so the rule leaves it.
@@ -396,7 +428,7 @@ fn depthwise_channels_last_on_a_narrow_depthwise_conv() {
     let model = depthwise(16, 6, 7, 7);
     let rule = only(|r| r.depthwise_channels_last = true);
     against_stock(&model, rule, |a| a.channels_last_depthwise, 1, 1.0, 0.0);
-    let patched = rule_alone(&model, depthwise_channels_last, is_conv, 1.0, 0.0);
+    let patched = rule_alone(&model, &depthwise_channels_last, is_conv, 1.0, 0.0);
     let conv = patched.nodes().iter().find(|n| is_conv(n)).unwrap();
     assert_eq!(
         conv.op_as::<Conv>().unwrap().pool_spec.data_format,
@@ -416,7 +448,7 @@ fn split_slow_reduction_on_a_short_max_pool() {
         let rule = only(|r| r.split_slow_reductions = true);
         let ours = against_stock(&model, rule, |a| a.split_reductions, 1, 100.0, 0.0);
         assert_eq!(has::<Reduce>(&ours), 0, "{ours}");
-        let patched = rule_alone(&model, split_slow_reduction, is_max, 100.0, 0.0);
+        let patched = rule_alone(&model, &split_slow_reduction, is_max, 100.0, 0.0);
         assert_eq!(has::<Reduce>(&patched), 0);
     }
     // The last axis, a long one, or a mean: left to tract.
@@ -436,7 +468,7 @@ fn native_depthwise_on_a_depthwise_conv() {
         // Another summation order: within float rounding of tract's.
         let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 1.0, 1e-5);
         assert_eq!(has::<NativeDepthwise>(&ours), 1, "{ours}");
-        rule_alone(&model, native_depthwise, is_conv, 1.0, 1e-5);
+        rule_alone(&model, &native_depthwise, is_conv, 1.0, 1e-5);
         // Placed first, it claims the conv before the channel-last rule sees it.
         let (all, applied) = optimized(&model, Rewrites::ALL);
         assert_eq!(
@@ -457,7 +489,7 @@ fn native_quantize_on_a_quantizer() {
     assert!(!ours.nodes().iter().any(is_element_wise::<QuantizeLinearI8>));
     rule_alone(
         &model,
-        native_quantize,
+        &native_quantize,
         is_element_wise::<QuantizeLinearI8>,
         20.0,
         0.0,
@@ -477,7 +509,7 @@ fn native_lut_on_a_byte_table() {
     assert!(!ours.nodes().iter().any(is_element_wise::<LookupTable>));
     rule_alone(
         &model,
-        native_lut,
+        &native_lut,
         is_element_wise::<LookupTable>,
         128.0,
         0.0,
