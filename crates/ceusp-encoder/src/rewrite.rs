@@ -687,21 +687,24 @@ pub fn native_pointwise(
     if x.datum_type != i8::datum_type()
         || y.datum_type.unquantized() != i8::datum_type()
         || x.is_exotic()
-        || x.rank() != y.rank()
         || op.axes.rank(InOut::In(0)) != x.rank()
         || op.axes.rank(InOut::In(1)) != 2
     {
         return Ok(None);
     }
     // The input-channel axis (in the map and the kernel, not the output), the
-    // output-channel axis (in the kernel and the output), and the rest in place.
+    // output-channel axis (in the kernel and the output), the map's other axes in the
+    // output in their order, and unit axes of the output only (tract adds the batch axis
+    // back after a batch-less map).
     let (mut k_axis, mut m_axis) = (None, None);
+    let (mut kept, mut added) = (Vec::new(), Vec::new());
     for axis in op.axes.iter_all_axes() {
         let (a, b, c) = (&axis.inputs[0], &axis.inputs[1], &axis.outputs[0]);
         match (a.as_slice(), b.as_slice(), c.as_slice()) {
             (&[i], &[j], &[]) if k_axis.is_none() => k_axis = Some((i, j)),
             (&[], &[j], &[o]) if m_axis.is_none() => m_axis = Some((j, o)),
-            (&[i], &[], &[o]) if i == o => {}
+            (&[i], &[], &[o]) => kept.push((i, o)),
+            (&[], &[], &[o]) if y.shape[o].is_one() => added.push(o),
             (&[], &[], &[]) => {}
             _ => return Ok(None),
         }
@@ -709,10 +712,17 @@ pub fn native_pointwise(
     let (Some((axis, k_in_kernel)), Some((m_in_kernel, m_out))) = (k_axis, m_axis) else {
         return Ok(None);
     };
-    if m_out != axis || k_in_kernel == m_in_kernel {
+    kept.push((axis, m_out));
+    added.sort_unstable();
+    // Without the added unit axes, every axis of the map keeps its place.
+    let in_place = kept.iter().all(|&(i, o)| {
+        let before = added.iter().filter(|&&a| a < o).count();
+        o - before == i
+    });
+    if !in_place || kept.len() != x.rank() || k_in_kernel == m_in_kernel {
         return Ok(None);
     }
-    let (Ok(k), Ok(m)) = (x.shape[axis].to_usize(), y.shape[axis].to_usize()) else {
+    let (Ok(k), Ok(m)) = (x.shape[axis].to_usize(), y.shape[m_out].to_usize()) else {
         return Ok(None);
     };
     let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
@@ -795,7 +805,22 @@ pub fn native_pointwise(
         conv: Arc::new(conv),
         output_type: y.datum_type,
     };
-    replace_unary("native-pointwise", model, node, op)
+    let mut patch = patch_once("native-pointwise", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let mut wire = patch.wire_node(&node.name, op, &[input])?[0];
+    for (i, &at) in added.iter().enumerate() {
+        wire = patch.wire_node(
+            format!("{}.unit_axis{i}", node.name),
+            AxisOp::Add(at),
+            &[wire],
+        )?[0];
+    }
+    let fact = patch.outlet_fact(wire)?;
+    if fact.datum_type != y.datum_type || fact.shape != y.shape {
+        return Ok(None);
+    }
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
 }
 
 /// The combined requantization scale of each quantized einsum in tract's own plan, by
