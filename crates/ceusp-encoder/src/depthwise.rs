@@ -12,8 +12,16 @@
 //! (`host-tests/tests/pipeline_int8.rs` bounds it); unfused ([`NativeDepthwise::unfused`],
 //! for the float islands of int8 models, where a last-bit change can flip an int8 step)
 //! the results are tract's, bit for bit.
+//!
+//! In an int8 graph the conv sits between a dequantizer and a quantizer, each behind a
+//! clip (ReLU6): `i8 → dequantize → clip → conv → clip → quantize → i8`. The rewrite
+//! folds those ends into the op ([`Int8Input`], [`Int8Output`]): they are computed on
+//! the way into and out of the channel-last copies the kernel works on, in tract's
+//! arithmetic, instead of as four passes of their own over the float map.
 
-// Calls its AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
+// Both call their AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
+#[allow(unsafe_code)]
+pub mod ends;
 #[allow(unsafe_code)]
 pub mod kernel;
 
@@ -22,11 +30,13 @@ use std::cell::RefCell;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 
+pub use ends::{Int8Input, Int8Output};
 pub use kernel::Geometry;
 
 /// A stride-1, undilated, float depthwise convolution with constant weights and bias, on
 /// `N×C×H×W` (`channels_last == false`) or `N×H×W×C` maps, or the same without the batch
-/// axis (`batched == false`: tract drops it from single-image plans).
+/// axis (`batched == false`: tract drops it from single-image plans); optionally from and
+/// to i8 maps ([`Int8Input`], [`Int8Output`]).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct NativeDepthwise {
     /// One image's geometry.
@@ -38,6 +48,10 @@ pub struct NativeDepthwise {
     /// Whether multiply-adds are fused where the CPU has them ([`kernel::nhwc`]) or each
     /// product is rounded first, as tract does ([`kernel::nhwc_unfused`]).
     pub fused: bool,
+    /// The dequantizer and clip folded in front, when the input is i8.
+    pub input_i8: Option<Int8Input>,
+    /// The clip and quantizer folded behind, when the output is i8.
+    pub output_i8: Option<Int8Output>,
     /// `[kh·kw, C]`, tap-major.
     weights: Arc<Tensor>,
     /// `[C]`.
@@ -64,6 +78,8 @@ impl NativeDepthwise {
             channels_last,
             batched: true,
             fused: true,
+            input_i8: None,
+            output_i8: None,
             weights: Arc::new(tensor1(&weights)),
             bias: Arc::new(tensor1(&bias)),
         })
@@ -82,6 +98,38 @@ impl NativeDepthwise {
         NativeDepthwise {
             fused: false,
             ..self
+        }
+    }
+
+    /// The same op reading an i8 map through `end`.
+    pub fn with_input_i8(self, end: Int8Input) -> NativeDepthwise {
+        NativeDepthwise {
+            input_i8: Some(end),
+            ..self
+        }
+    }
+
+    /// The same op writing an i8 map through `end`.
+    pub fn with_output_i8(self, end: Int8Output) -> NativeDepthwise {
+        NativeDepthwise {
+            output_i8: Some(end),
+            ..self
+        }
+    }
+
+    fn input_type(&self) -> DatumType {
+        if self.input_i8.is_some() {
+            i8::datum_type()
+        } else {
+            f32::datum_type()
+        }
+    }
+
+    fn output_type(&self) -> DatumType {
+        if self.output_i8.is_some() {
+            i8::datum_type()
+        } else {
+            f32::datum_type()
         }
     }
 
@@ -109,10 +157,20 @@ impl Op for NativeDepthwise {
             (false, true) => "HWC",
         };
         Ok(vec![format!(
-            "{layout} {:?}, kernel {}{}",
+            "{layout} {:?}, kernel {}{}{}{}",
             self.geometry,
             kernel::variant(),
-            if self.fused { "" } else { " unfused" }
+            if self.fused { "" } else { " unfused" },
+            if self.input_i8.is_some() {
+                ", from i8"
+            } else {
+                ""
+            },
+            if self.output_i8.is_some() {
+                ", to i8"
+            } else {
+                ""
+            },
         )])
     }
 
@@ -124,8 +182,78 @@ impl Op for NativeDepthwise {
 }
 
 thread_local! {
-    /// Channel-last copies of one image's input and output, for channel-first maps.
+    /// Channel-last float copies of one image's input and output, where the map is
+    /// channel-first or an int8 end converts it.
     static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// One image's input: its layout's floats, or i8 through [`Int8Input`].
+enum Source<'a> {
+    F32(&'a [f32]),
+    I8(&'a [i8], Int8Input),
+}
+
+/// One image's output: floats, or i8 through [`Int8Output`].
+enum Sink<'a> {
+    F32(&'a mut [f32]),
+    I8(&'a mut [i8], Int8Output),
+}
+
+impl NativeDepthwise {
+    /// One image, through the channel-last copies in `scratch` where the layout or an
+    /// int8 end needs them.
+    fn image(&self, src: Source, dst: Sink, scratch: &mut (Vec<f32>, Vec<f32>)) -> TractResult<()> {
+        let g = &self.geometry;
+        let nhwc = if self.fused {
+            kernel::nhwc
+        } else {
+            kernel::nhwc_unfused
+        };
+        let (w, b) = (
+            self.weights.try_as_plain_ram()?.as_slice::<f32>()?,
+            self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
+        );
+        let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
+        let (t_in, t_out) = scratch;
+        let input: &[f32] = match (src, self.channels_last) {
+            (Source::F32(x), true) => x,
+            (Source::F32(x), false) => {
+                t_in.resize(x.len(), 0.0);
+                ends::transpose(g.c, hw_in, x, t_in);
+                t_in
+            }
+            (Source::I8(x, end), true) => {
+                t_in.resize(x.len(), 0.0);
+                ends::map_in(x, t_in, &end);
+                t_in
+            }
+            (Source::I8(x, end), false) => {
+                t_in.resize(x.len(), 0.0);
+                ends::transpose_in(g.c, hw_in, x, t_in, &end);
+                t_in
+            }
+        };
+        match (dst, self.channels_last) {
+            (Sink::F32(y), true) => nhwc(g, input, w, b, y),
+            (Sink::F32(y), false) => {
+                t_out.resize(y.len(), 0.0);
+                let done = nhwc(g, input, w, b, t_out);
+                ends::transpose(hw_out, g.c, t_out, y);
+                done
+            }
+            (Sink::I8(y, end), layout) => {
+                t_out.resize(y.len(), 0.0);
+                let done = nhwc(g, input, w, b, t_out);
+                if layout {
+                    ends::map_out(t_out, y, &end);
+                } else {
+                    ends::transpose_out(hw_out, g.c, t_out, y, &end);
+                }
+                done
+            }
+        }
+        .map_err(|e| format_err!("{e:?}"))
+    }
 }
 
 impl EvalOp for NativeDepthwise {
@@ -137,44 +265,43 @@ impl EvalOp for NativeDepthwise {
         let shape = input.shape();
         let lead = self.batched as usize;
         ensure!(
-            shape.len() == 3 + lead && shape[lead..] == image_in,
-            "NativeDepthwise: input {shape:?}, expected {}{image_in:?}",
+            input.datum_type() == self.input_type()
+                && shape.len() == 3 + lead
+                && shape[lead..] == image_in,
+            "NativeDepthwise: input {:?} {shape:?}, expected {:?} {}{image_in:?}",
+            input.datum_type(),
+            self.input_type(),
             if self.batched { "N×" } else { "" }
         );
         let n = if self.batched { shape[0] } else { 1 };
-        let x = input.try_as_plain_ram()?.as_slice::<f32>()?;
-        let mut output = if self.batched {
-            Tensor::zero::<f32>(&[n, image_out[0], image_out[1], image_out[2]])?
+        let out_shape: Vec<usize> = if self.batched {
+            vec![n, image_out[0], image_out[1], image_out[2]]
         } else {
-            Tensor::zero::<f32>(&image_out)?
+            image_out.to_vec()
         };
-        let g = &self.geometry;
-        let (len_in, len_out) = (image_in.iter().product(), image_out.iter().product());
-        let (w, b) = (
-            self.weights.try_as_plain_ram()?.as_slice::<f32>()?,
-            self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
+        let mut output = Tensor::zero_dt(self.output_type(), &out_shape)?;
+        let (len_in, len_out) = (
+            image_in.iter().product::<usize>(),
+            image_out.iter().product::<usize>(),
         );
-        let mut out_view = output.try_as_plain_ram_mut()?;
-        let out = out_view.as_slice_mut::<f32>()?;
-        let nhwc = if self.fused {
-            kernel::nhwc
-        } else {
-            kernel::nhwc_unfused
-        };
-        for (src, dst) in x.chunks_exact(len_in).zip(out.chunks_exact_mut(len_out)) {
-            if self.channels_last {
-                nhwc(g, src, w, b, dst).map_err(|e| format_err!("{e:?}"))?;
-            } else {
-                SCRATCH.with_borrow_mut(|(t_in, t_out)| {
-                    t_in.resize(len_in, 0.0);
-                    t_out.resize(len_out, 0.0);
-                    kernel::channels_last(g.c, g.h * g.w, src, t_in);
-                    nhwc(g, t_in, w, b, t_out).map_err(|e| format_err!("{e:?}"))?;
-                    kernel::channels_first(g.c, g.out_h * g.out_w, t_out, dst);
-                    TractResult::Ok(())
-                })?;
+        let x = input.try_as_plain_ram()?;
+        let mut y = output.try_as_plain_ram_mut()?;
+        SCRATCH.with_borrow_mut(|scratch| {
+            for i in 0..n {
+                let (a, b) = (i * len_in..(i + 1) * len_in, i * len_out..(i + 1) * len_out);
+                let src = match self.input_i8 {
+                    Some(end) => Source::I8(&x.as_slice::<i8>()?[a], end),
+                    None => Source::F32(&x.as_slice::<f32>()?[a]),
+                };
+                let dst = match self.output_i8 {
+                    Some(end) => Sink::I8(&mut y.as_slice_mut::<i8>()?[b], end),
+                    None => Sink::F32(&mut y.as_slice_mut::<f32>()?[b]),
+                };
+                self.image(src, dst, scratch)?;
             }
-        }
+            TractResult::Ok(())
+        })?;
+        drop(y);
         Ok(tvec!(output.into_tvalue()))
     }
 }
@@ -187,10 +314,11 @@ impl TypedOp for NativeDepthwise {
         let (image_in, image_out) = self.image_shapes();
         let lead = self.batched as usize;
         ensure!(
-            input.datum_type == f32::datum_type()
+            input.datum_type == self.input_type()
                 && input.rank() == 3 + lead
                 && (0..3).all(|i| input.shape[i + lead] == image_in[i].to_dim()),
-            "NativeDepthwise: input {input:?}, expected f32 {}{image_in:?}",
+            "NativeDepthwise: input {input:?}, expected {:?} {}{image_in:?}",
+            self.input_type(),
             if self.batched { "N×" } else { "" }
         );
         let mut shape: TVec<TDim> = if self.batched {
@@ -199,7 +327,7 @@ impl TypedOp for NativeDepthwise {
             tvec![]
         };
         shape.extend(image_out.iter().map(|d| d.to_dim()));
-        Ok(tvec!(f32::fact(shape)))
+        Ok(tvec!(self.output_type().fact(shape)))
     }
 
     fn cost(&self, inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {

@@ -133,13 +133,18 @@ fn variants() -> Vec<(&'static str, Quantize)> {
 
 #[inline(always)]
 fn quantize(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
-    let zp = zero_point as i32;
     for (x, y) in xs.iter().zip(ys) {
-        // Bounded before the conversion so the zero point cannot overflow the i32 (tract
-        // wraps there); NaN converts to 0, i.e. the zero point, as in tract.
-        let q = (x * scale).round_ties_even().clamp(-1e9, 1e9) as i32 + zp;
-        *y = q.clamp(-128, 127) as i8;
+        *y = quantize_one(*x, scale, zero_point);
     }
+}
+
+/// One value of [`NativeQuantizeI8`]: `saturate_i8(round_half_even(x · scale) + zero_point)`.
+#[inline(always)]
+pub fn quantize_one(x: f32, scale: f32, zero_point: i8) -> i8 {
+    // Bounded before the conversion so the zero point cannot overflow the i32 (tract
+    // wraps there); NaN converts to 0, i.e. the zero point, as in tract.
+    let q = (x * scale).round_ties_even().clamp(-1e9, 1e9) as i32 + zero_point as i32;
+    q.clamp(-128, 127) as i8
 }
 
 #[cfg(test)]

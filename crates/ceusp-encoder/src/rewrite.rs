@@ -33,7 +33,7 @@ use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
-use super::depthwise::{Geometry, NativeDepthwise};
+use super::depthwise::{Geometry, Int8Input, Int8Output, NativeDepthwise};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseI8, Pointwise};
 use super::quantize::NativeQuantizeI8;
@@ -647,12 +647,155 @@ pub fn native_depthwise(
     // multiply-adds flipped enough int8 steps there to cost the EfficientNet-Lite0 int8
     // model 1.17 points of R@1 on the 600-query sim split, so there the kernel rounds as
     // tract does, and the descriptors are tract's.
-    let op = if is_quantized(model) {
-        op.unfused()
-    } else {
-        op
+    if !is_quantized(model) {
+        return replace_unary("native-depthwise", model, node, op);
+    }
+    let mut op = op.unfused();
+    // The int8 ends: `i8 → dequantize → clip →` this conv `→ clip → quantize → i8`.
+    let (mut first, mut last) = (node.inputs[0], OutletId::new(node.id, 0));
+    if let Some((input, end)) = int8_input(model, node)? {
+        op = op.with_input_i8(end);
+        first = input;
+    }
+    if let Some((output, end)) = int8_output(model, node)? {
+        op = op.with_output_i8(end);
+        last = output;
+    }
+    let (input_fact, output_fact) = (model.outlet_fact(first)?, model.outlet_fact(last)?);
+    match op.output_facts(&[input_fact]) {
+        Ok(facts)
+            if facts[0].datum_type == output_fact.datum_type
+                && facts[0].shape == output_fact.shape => {}
+        _ => return Ok(None),
+    }
+    let mut patch = patch_once("native-depthwise", &node.name);
+    let input = patch.tap_model(model, first)?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, last, wire)?;
+    Ok(Some(patch))
+}
+
+/// The node fed by `node`'s only output, when that output feeds nothing else (and is not
+/// a model output).
+fn only_successor<'a>(model: &'a TypedModel, node: &TypedNode) -> Option<&'a TypedNode> {
+    let [succ] = node.outputs.first()?.successors.as_slice() else {
+        return None;
     };
-    replace_unary("native-depthwise", model, node, op)
+    (!model
+        .output_outlets()
+        .ok()?
+        .contains(&OutletId::new(node.id, 0)))
+    .then(|| model.node(succ.node))
+}
+
+/// The bound of a float `Max` (`min == false`) or `Min` node whose second operand is a
+/// one-element constant, and the node's other input.
+fn clip_bound(
+    model: &TypedModel,
+    node: &TypedNode,
+    min: bool,
+) -> TractResult<Option<(OutletId, f32)>> {
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    use tract_onnx::tract_core::ops::math::{Max, Min};
+    let Some(op) = node.op_as::<TypedBinOp>() else {
+        return Ok(None);
+    };
+    let kind = if min {
+        op.0.is::<Min>()
+    } else {
+        op.0.is::<Max>()
+    };
+    if !kind || node.inputs.len() != 2 {
+        return Ok(None);
+    }
+    let (x, k) = (
+        model.outlet_fact(node.inputs[0])?,
+        model.outlet_fact(node.inputs[1])?,
+    );
+    let Some(k) = &k.konst else {
+        return Ok(None);
+    };
+    if x.datum_type != f32::datum_type()
+        || k.datum_type() != f32::datum_type()
+        || x.konst.is_some()
+        || k.len() != 1
+        || k.rank() > x.rank()
+    {
+        return Ok(None);
+    }
+    let v = k.try_as_plain_ram()?;
+    Ok(Some((node.inputs[0], v.as_slice::<f32>()?[0])))
+}
+
+/// `dequantize → Max → Min` in front of the depthwise conv `node`, each feeding only the
+/// next: the i8 outlet they start from and the end to fuse.
+fn int8_input(model: &TypedModel, node: &TypedNode) -> TractResult<Option<(OutletId, Int8Input)>> {
+    use tract_onnx::tract_core::ops::quant::DequantizeLinearF32;
+    let single = |n: &TypedNode| only_successor(model, n).is_some();
+    let min = model.node(node.inputs[0].node);
+    let Some((into_min, hi)) = clip_bound(model, min, true)? else {
+        return Ok(None);
+    };
+    let max = model.node(into_min.node);
+    let Some((into_max, lo)) = clip_bound(model, max, false)? else {
+        return Ok(None);
+    };
+    let dq = model.node(into_max.node);
+    let Some(d) = dq.op_as::<DequantizeLinearF32>() else {
+        return Ok(None);
+    };
+    let source = model.outlet_fact(dq.inputs[0])?;
+    if !(single(min) && single(max) && single(dq)) || source.datum_type != i8::datum_type() {
+        return Ok(None);
+    }
+    let end = Int8Input {
+        scale: d.scale,
+        zero_point: d.zero_point,
+        lo,
+        hi,
+    };
+    Ok(Some((dq.inputs[0], end)))
+}
+
+/// `Max → Min → quantize` behind the depthwise conv `node`, each fed only by the one
+/// before: the i8 outlet they end at and the end to fuse.
+fn int8_output(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<(OutletId, Int8Output)>> {
+    let Some(max) = only_successor(model, node) else {
+        return Ok(None);
+    };
+    let Some((_, lo)) = clip_bound(model, max, false)?.filter(|(x, _)| x.node == node.id) else {
+        return Ok(None);
+    };
+    let Some(min) = only_successor(model, max) else {
+        return Ok(None);
+    };
+    let Some((_, hi)) = clip_bound(model, min, true)?.filter(|(x, _)| x.node == max.id) else {
+        return Ok(None);
+    };
+    let Some(q) = only_successor(model, min) else {
+        return Ok(None);
+    };
+    let Some(quantize) = q
+        .op_as::<ElementWiseOp>()
+        .filter(|op| op.1.is_none())
+        .and_then(|op| op.0.downcast_ref::<QuantizeLinearI8>())
+    else {
+        return Ok(None);
+    };
+    let out = OutletId::new(q.id, 0);
+    if model.outlet_fact(out)?.datum_type != i8::datum_type() {
+        return Ok(None);
+    }
+    let end = Int8Output {
+        lo,
+        hi,
+        scale: quantize.scale,
+        zero_point: quantize.zero_point,
+    };
+    Ok(Some((out, end)))
 }
 
 /// Replaces a quantized einsum that is a 1×1 convolution of an i8 map (tract's lowering of

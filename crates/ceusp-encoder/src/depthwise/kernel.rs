@@ -227,16 +227,61 @@ const TILE: usize = 16;
 /// Transposes `c` planes of `hw` floats (`src`, channel-first) into `hw` pixels of `c`
 /// channels (`dst`, channel-last), tile by tile.
 pub fn channels_last(c: usize, hw: usize, src: &[f32], dst: &mut [f32]) {
-    transpose(c, hw, src, dst)
+    transpose_map(c, hw, src, dst, |v| v)
 }
 
 /// The inverse of [`channels_last`].
 pub fn channels_first(c: usize, hw: usize, src: &[f32], dst: &mut [f32]) {
-    transpose(hw, c, src, dst)
+    transpose_map(hw, c, src, dst, |v| v)
 }
 
-/// `dst[j][i] = src[i][j]` for a `rows × cols` row-major `src`.
-fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
+/// `dst[j][i] = f(src[i][j])` for a `rows × cols` row-major `src`: a transpose that also
+/// converts each element on the way (the int8 ends of [`super::NativeDepthwise`]).
+/// Compiled with AVX2 where the CPU has it, so that `f`'s rounding is one instruction
+/// (`roundps`; the SSE2 baseline has none and calls a software routine).
+pub fn transpose_map<S: Copy, D>(
+    rows: usize,
+    cols: usize,
+    src: &[S],
+    dst: &mut [D],
+    f: impl Fn(S) -> D,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { transpose_map_avx2(rows, cols, src, dst, f) };
+        }
+    }
+    transpose_tiles(rows, cols, src, dst, f)
+}
+
+/// Each element through `f`, in place of a transpose (channel-last maps), compiled as
+/// [`transpose_map`] is.
+pub fn map<S: Copy, D>(src: &[S], dst: &mut [D], f: impl Fn(S) -> D) {
+    transpose_map(1, src.len().min(dst.len()), src, dst, f)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn transpose_map_avx2<S: Copy, D>(
+    rows: usize,
+    cols: usize,
+    src: &[S],
+    dst: &mut [D],
+    f: impl Fn(S) -> D,
+) {
+    transpose_tiles(rows, cols, src, dst, f)
+}
+
+#[inline(always)]
+fn transpose_tiles<S: Copy, D>(
+    rows: usize,
+    cols: usize,
+    src: &[S],
+    dst: &mut [D],
+    f: impl Fn(S) -> D,
+) {
     let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
     for r0 in (0..rows).step_by(TILE) {
         let r1 = (r0 + TILE).min(rows);
@@ -245,7 +290,7 @@ fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
             for r in r0..r1 {
                 let line = &src[r * cols + c0..r * cols + c1];
                 for (j, &v) in (c0..c1).zip(line) {
-                    dst[j * rows + r] = v;
+                    dst[j * rows + r] = f(v);
                 }
             }
         }

@@ -167,8 +167,10 @@ fn quantized_pointwise_per_channel(h: usize, w: usize) -> TypedModel {
 }
 
 /// A block of the int8 EfficientNet-Lite0 graph: quantizer, per-channel quantized 1×1
-/// conv to 8 channels, dequantizer, float depthwise 3×3 (`f32 [1,3,6,7] → f32 [1,8,6,7]`).
+/// conv to 8 channels, dequantizer, ReLU6, float depthwise 3×3, ReLU6, quantizer
+/// (`f32 [1,3,6,7] → i8 [1,8,6,7]`).
 fn int8_block() -> TypedModel {
+    use tract_onnx::tract_core::ops::math::min;
     use tract_onnx::tract_core::ops::quant::DequantizeLinearF32;
     let mut m = TypedModel::default();
     let x = m.add_source("x", f32::fact([1, 3, 6, 7])).unwrap();
@@ -177,8 +179,25 @@ fn int8_block() -> TypedModel {
     let y = m
         .wire_node("dequantize", DequantizeLinearF32::new(0.03, 2), &[y])
         .unwrap()[0];
+    let bound = |m: &mut TypedModel, name: &str, v: f32| {
+        m.add_const(name, Tensor::from_shape(&[1, 1, 1, 1], &[v]).unwrap())
+            .unwrap()
+    };
+    let (zero, six) = (bound(&mut m, "zero", 0.0), bound(&mut m, "six", 6.0));
+    let relu6 = |m: &mut TypedModel, name: &str, y: OutletId| {
+        let y = m
+            .wire_node(format!("{name}.max"), max(), &[y, zero])
+            .unwrap()[0];
+        m.wire_node(format!("{name}.min"), min(), &[y, six])
+            .unwrap()[0]
+    };
+    let y = relu6(&mut m, "act1", y);
     let y = wire_depthwise(&mut m, y, 8, 3);
-    m.select_output_outlets(&[y]).unwrap();
+    let y = relu6(&mut m, "act2", y);
+    let y = m
+        .wire_node("requantize", quantize_linear_i8(40.0, -7), &[y])
+        .unwrap();
+    m.select_output_outlets(&y).unwrap();
     m
 }
 
@@ -414,6 +433,9 @@ fn native_depthwise_in_an_int8_graph_is_tracts_to_the_bit() {
         .find_map(|n| n.op_as::<NativeDepthwise>())
         .unwrap();
     assert!(!dw.fused);
+    // The dequantizer and the clips and quantizer around it are folded in.
+    assert!(dw.input_i8.is_some() && dw.output_i8.is_some(), "{ours}");
+    assert_eq!(ours.input_fact(0).unwrap().datum_type, f32::datum_type());
     // With the quantized conv native too.
     let both = only(|r| {
         r.native_depthwise = true;

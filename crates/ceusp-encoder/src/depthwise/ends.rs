@@ -1,0 +1,398 @@
+//! The layout and type conversions on the way into and out of [`super::kernel::nhwc`]:
+//! channel-first maps are transposed to channel-last and back, and in an int8 graph the
+//! dequantizer and clip in front of the conv and the clip and quantizer behind it are
+//! applied on the same pass ([`Int8Input`], [`Int8Output`]), in tract's arithmetic.
+//!
+//! With AVX2 the transposes go in 8 × 8 blocks of registers (unpack / shuffle / permute),
+//! the conversions eight lanes at a time; the edges that do not fill a block, and CPUs
+//! without AVX2, take the scalar definition ([`Int8Input::apply`], [`Int8Output::apply`]),
+//! which the vector code matches bit for bit.
+
+/// The int8 input end: `min(max((x − zero_point) · scale, lo), hi)` from an i8 map (tract's
+/// `DequantizeLinearF32`, then the clip's `Max` and `Min`).
+#[derive(Clone, Copy, Debug)]
+pub struct Int8Input {
+    /// Dequantizer scale.
+    pub scale: f32,
+    /// Dequantizer zero point.
+    pub zero_point: i32,
+    /// The clip's lower bound.
+    pub lo: f32,
+    /// The clip's upper bound.
+    pub hi: f32,
+}
+
+impl Int8Input {
+    /// One value.
+    #[inline(always)]
+    pub fn apply(&self, x: i8) -> f32 {
+        ((x as i32 - self.zero_point) as f32 * self.scale)
+            .max(self.lo)
+            .min(self.hi)
+    }
+}
+
+/// The int8 output end: `quantize(min(max(y, lo), hi))` (the clip's `Max` and `Min`, then
+/// tract's `QuantizeLinearI8`, as [`crate::quantize::quantize_one`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Int8Output {
+    /// The clip's lower bound.
+    pub lo: f32,
+    /// The clip's upper bound.
+    pub hi: f32,
+    /// Quantizer multiplier (1 / the ONNX scale).
+    pub scale: f32,
+    /// Quantizer zero point.
+    pub zero_point: i8,
+}
+
+impl Int8Output {
+    /// One value.
+    #[inline(always)]
+    pub fn apply(&self, y: f32) -> i8 {
+        crate::quantize::quantize_one(y.max(self.lo).min(self.hi), self.scale, self.zero_point)
+    }
+}
+
+impl PartialEq for Int8Input {
+    fn eq(&self, o: &Self) -> bool {
+        let bits = |v: &Self| {
+            (
+                v.scale.to_bits(),
+                v.zero_point,
+                v.lo.to_bits(),
+                v.hi.to_bits(),
+            )
+        };
+        bits(self) == bits(o)
+    }
+}
+
+impl Eq for Int8Input {}
+
+impl PartialEq for Int8Output {
+    fn eq(&self, o: &Self) -> bool {
+        let bits = |v: &Self| {
+            (
+                v.lo.to_bits(),
+                v.hi.to_bits(),
+                v.scale.to_bits(),
+                v.zero_point,
+            )
+        };
+        bits(self) == bits(o)
+    }
+}
+
+impl Eq for Int8Output {}
+
+/// `dst[j][i] = src[i][j]` for a `rows × cols` row-major `src`.
+pub fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { avx2::transpose(rows, cols, src, dst) };
+    }
+    scalar(rows, cols, src, dst, 0, 0, |v| v)
+}
+
+/// `dst[j][i] = end(src[i][j])`: an i8 map in, transposed and dequantized.
+pub fn transpose_in(rows: usize, cols: usize, src: &[i8], dst: &mut [f32], end: &Int8Input) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { avx2::transpose_in(rows, cols, src, dst, end) };
+    }
+    scalar(rows, cols, src, dst, 0, 0, |x| end.apply(x))
+}
+
+/// `dst[j][i] = end(src[i][j])`: transposed and quantized to an i8 map.
+pub fn transpose_out(rows: usize, cols: usize, src: &[f32], dst: &mut [i8], end: &Int8Output) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { avx2::transpose_out(rows, cols, src, dst, end) };
+    }
+    scalar(rows, cols, src, dst, 0, 0, |y| end.apply(y))
+}
+
+/// `end` over each element, in place of a transpose (channel-last maps).
+pub fn map_in(src: &[i8], dst: &mut [f32], end: &Int8Input) {
+    transpose_in(1, src.len().min(dst.len()), src, dst, end)
+}
+
+/// `end` over each element, in place of a transpose (channel-last maps).
+pub fn map_out(src: &[f32], dst: &mut [i8], end: &Int8Output) {
+    transpose_out(1, src.len().min(dst.len()), src, dst, end)
+}
+
+/// The scalar transpose of what the 8 × 8 blocks left: every `(i, j)` with `i ≥ from_row`
+/// or `j ≥ from_col` (all of it from `(0, 0)`).
+#[inline(always)]
+fn scalar<S: Copy, D>(
+    rows: usize,
+    cols: usize,
+    src: &[S],
+    dst: &mut [D],
+    from_row: usize,
+    from_col: usize,
+    f: impl Fn(S) -> D,
+) {
+    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+    for i in 0..rows {
+        let first = if i < from_row { from_col } else { 0 };
+        for j in first..cols {
+            dst[j * rows + i] = f(src[i * cols + j]);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{scalar, Int8Input, Int8Output};
+    use core::arch::x86_64::*;
+
+    pub fn available() -> bool {
+        std::is_x86_feature_detected!("avx2")
+    }
+
+    /// The 8 × 8 transpose of eight rows of eight floats.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn t8(r: [__m256; 8]) -> [__m256; 8] {
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+        let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+        let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+        let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+        let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+        let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+        let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+        let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+        [
+            _mm256_permute2f128_ps::<0x20>(s0, s4),
+            _mm256_permute2f128_ps::<0x20>(s1, s5),
+            _mm256_permute2f128_ps::<0x20>(s2, s6),
+            _mm256_permute2f128_ps::<0x20>(s3, s7),
+            _mm256_permute2f128_ps::<0x31>(s0, s4),
+            _mm256_permute2f128_ps::<0x31>(s1, s5),
+            _mm256_permute2f128_ps::<0x31>(s2, s6),
+            _mm256_permute2f128_ps::<0x31>(s3, s7),
+        ]
+    }
+
+    /// The full 8 × 8 blocks: `load(i, j)` is `src[i][j .. j + 8]` as floats, `store(j, i,
+    /// v)` writes `v` (that is `src[i .. i + 8][j]`) to `dst[j][i .. i + 8]`. Returns
+    /// where the blocks stopped (rows, columns).
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn blocks(
+        rows: usize,
+        cols: usize,
+        load: impl Fn(usize, usize) -> __m256,
+        mut store: impl FnMut(usize, usize, __m256),
+    ) -> (usize, usize) {
+        let (rows8, cols8) = (rows / 8 * 8, cols / 8 * 8);
+        for i in (0..rows8).step_by(8) {
+            for j in (0..cols8).step_by(8) {
+                let v = t8(core::array::from_fn(|k| load(i + k, j)));
+                for (k, x) in v.into_iter().enumerate() {
+                    store(j + k, i, x);
+                }
+            }
+        }
+        (rows8, cols8)
+    }
+
+    /// # Safety
+    /// AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
+        let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+        let (r8, c8) = blocks(
+            rows,
+            cols,
+            // SAFETY (both): `i < rows8 ≤ rows`, `j + 8 ≤ cols8 ≤ cols`, so in bounds.
+            |i, j| unsafe { _mm256_loadu_ps(src.as_ptr().add(i * cols + j)) },
+            |j, i, v| unsafe { _mm256_storeu_ps(dst.as_mut_ptr().add(j * rows + i), v) },
+        );
+        scalar(rows, cols, src, dst, r8, c8, |v| v)
+    }
+
+    /// # Safety
+    /// AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose_in(
+        rows: usize,
+        cols: usize,
+        src: &[i8],
+        dst: &mut [f32],
+        end: &Int8Input,
+    ) {
+        let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+        let (zp, scale) = (_mm256_set1_epi32(end.zero_point), _mm256_set1_ps(end.scale));
+        let (lo, hi) = (_mm256_set1_ps(end.lo), _mm256_set1_ps(end.hi));
+        let (r8, c8) = blocks(
+            rows,
+            cols,
+            |i, j| {
+                // SAFETY: eight bytes from `i·cols + j`, `j + 8 ≤ cols`.
+                let b =
+                    unsafe { _mm_loadl_epi64(src.as_ptr().add(i * cols + j) as *const __m128i) };
+                let x = _mm256_sub_epi32(_mm256_cvtepi8_epi32(b), zp);
+                let v = _mm256_mul_ps(_mm256_cvtepi32_ps(x), scale);
+                _mm256_min_ps(_mm256_max_ps(v, lo), hi)
+            },
+            // SAFETY: eight floats from `j·rows + i`, `i + 8 ≤ rows`.
+            |j, i, v| unsafe { _mm256_storeu_ps(dst.as_mut_ptr().add(j * rows + i), v) },
+        );
+        scalar(rows, cols, src, dst, r8, c8, |x| end.apply(x))
+    }
+
+    /// # Safety
+    /// AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose_out(
+        rows: usize,
+        cols: usize,
+        src: &[f32],
+        dst: &mut [i8],
+        end: &Int8Output,
+    ) {
+        let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+        let (lo, hi) = (_mm256_set1_ps(end.lo), _mm256_set1_ps(end.hi));
+        let scale = _mm256_set1_ps(end.scale);
+        let (min, max) = (_mm256_set1_ps(-1e9), _mm256_set1_ps(1e9));
+        let zp = _mm256_set1_epi32(end.zero_point as i32);
+        let (r8, c8) = blocks(
+            rows,
+            cols,
+            // SAFETY: eight floats from `i·cols + j`, `j + 8 ≤ cols`.
+            |i, j| unsafe { _mm256_loadu_ps(src.as_ptr().add(i * cols + j)) },
+            |j, i, v| {
+                // `max(v, lo)` gives `lo` for NaN, as `f32::max` does.
+                let c = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
+                let q = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+                    _mm256_mul_ps(c, scale),
+                );
+                let q = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(q, min), max));
+                let q = _mm256_add_epi32(q, zp);
+                // Saturating packs: the clamp to i8 (lanes 0–3 low half, 4–7 high half).
+                let q16 = _mm256_packs_epi32(q, q);
+                let q8 = _mm256_packs_epi16(q16, q16);
+                let low = _mm_cvtsi128_si32(_mm256_castsi256_si128(q8)) as u32;
+                let high = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(q8)) as u32;
+                let bytes = low as u64 | (high as u64) << 32;
+                // SAFETY: eight bytes from `j·rows + i`, `i + 8 ≤ rows`.
+                unsafe { (dst.as_mut_ptr().add(j * rows + i) as *mut u64).write_unaligned(bytes) };
+            },
+        );
+        scalar(rows, cols, src, dst, r8, c8, |y| end.apply(y))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
+    use rand_xoshiro::SplitMix64;
+
+    const SHAPES: [(usize, usize); 8] = [
+        (1, 1),
+        (8, 8),
+        (3, 20),
+        (16, 49),
+        (144, 56),
+        (9, 17),
+        (40, 8),
+        (1, 37),
+    ];
+
+    fn floats(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = SplitMix64::seed_from_u64(seed);
+        (0..n)
+            .map(|_| match rng.next_u64() % 16 {
+                0 => f32::NAN,
+                1 => 0.5,
+                2 => -0.0,
+                3 => 1e30,
+                s => (rng.next_u64() >> 40) as f32 / (1u64 << 20) as f32 - 8.0 + s as f32 * 0.03,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_conversion_is_the_scalar_definition() {
+        let din = Int8Input {
+            scale: 0.037,
+            zero_point: -5,
+            lo: 0.0,
+            hi: 6.0,
+        };
+        let dout = Int8Output {
+            lo: 0.0,
+            hi: 6.0,
+            scale: 21.3,
+            zero_point: -128,
+        };
+        for (n, &(rows, cols)) in SHAPES.iter().enumerate() {
+            let len = rows * cols;
+            let f = floats(len, n as u64);
+            let b: Vec<i8> = (0..len).map(|i| (i * 37 % 256) as u8 as i8).collect();
+            let mut t = vec![0.0f32; len];
+            transpose(rows, cols, &f, &mut t);
+            let mut ti = vec![0.0f32; len];
+            transpose_in(rows, cols, &b, &mut ti, &din);
+            let mut to = vec![0i8; len];
+            transpose_out(rows, cols, &f, &mut to, &dout);
+            for i in 0..rows {
+                for j in 0..cols {
+                    let (s, d) = (i * cols + j, j * rows + i);
+                    assert_eq!(t[d].to_bits(), f[s].to_bits(), "{rows}×{cols} ({i}, {j})");
+                    assert_eq!(ti[d].to_bits(), din.apply(b[s]).to_bits(), "in ({i}, {j})");
+                    assert_eq!(to[d], dout.apply(f[s]), "out ({i}, {j}) of {}", f[s]);
+                }
+            }
+            let (mut mi, mut mo) = (vec![0.0f32; len], vec![0i8; len]);
+            map_in(&b, &mut mi, &din);
+            map_out(&f, &mut mo, &dout);
+            assert!(mi
+                .iter()
+                .zip(&b)
+                .all(|(m, &x)| m.to_bits() == din.apply(x).to_bits()));
+            assert!(mo.iter().zip(&f).all(|(&m, &y)| m == dout.apply(y)));
+        }
+    }
+
+    #[test]
+    fn the_ends_are_tracts_ops() {
+        use tract_onnx::tract_core::ops::quant::quantize_linear_f32_i8;
+        let din = Int8Input {
+            scale: 0.05,
+            zero_point: 3,
+            lo: 0.0,
+            hi: 6.0,
+        };
+        for x in i8::MIN..=i8::MAX {
+            let v = (x as i32 - 3) as f32 * 0.05;
+            assert_eq!(din.apply(x).to_bits(), v.max(0.0).min(6.0).to_bits());
+        }
+        let dout = Int8Output {
+            lo: 0.0,
+            hi: 6.0,
+            scale: 40.0,
+            zero_point: -7,
+        };
+        for y in (-400..400).map(|i| i as f32 * 0.0125) {
+            let want = quantize_linear_f32_i8(y.max(0.0).min(6.0), 40.0, -7);
+            assert_eq!(dout.apply(y), want, "{y}");
+        }
+    }
+}
