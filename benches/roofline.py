@@ -22,9 +22,10 @@ from onnx import helper, numpy_helper, shape_inference
 MAC_OPS = {"Conv": 1, "ConvInteger": 1, "QLinearConv": 3, "Gemm": 1, "MatMul": 1,
            "MatMulInteger": 1, "QLinearMatMul": 3}  # op -> index of its weight input
 INT8_OPS = {"ConvInteger", "QLinearConv", "MatMulInteger", "QLinearMatMul"}
-# tract operators that carry a MAC op's arithmetic (or feed its kernel: packing, im2col).
+# tract operators that carry a MAC op's arithmetic (or feed its kernel: packing, im2col),
+# ours included (NativePointwiseI8 does a quantized 1×1 conv's requantization too).
 TRACT_COMPUTE = ("OptMatMul", "LazyIm2col", "Im2col", "DepthWiseConv", "NativeDepthwise",
-                 "ConvUnary", "MatMatMul")
+                 "NativePointwiseI8", "ConvUnary", "MatMatMul")
 CLASSES = [  # (class, precision, label)
     ("matmul", "int8", "1×1 conv / Gemm, int8 (QLinearConv)"),
     ("matmul", "f32", "1×1 conv / Gemm, f32"),
@@ -32,7 +33,7 @@ CLASSES = [  # (class, precision, label)
     ("depthwise", "f32", "depthwise conv, f32"),
     ("conv", "int8", "full conv, int8"),
     ("conv", "f32", "full conv (stem, RCA spatial 7×7), f32"),
-    ("glue", "int8", "int8 conv glue: tract's zero-point / requantise ops of the QLinearConvs"),
+    ("glue", "int8", "int8 conv glue: tract's zero-point / requantise ops of the QLinearConvs it lowers itself"),
     ("other", "", "elementwise / other (activations, pooling, Q/DQ, norms, reshapes)"),
 ]
 

@@ -54,8 +54,14 @@ impl Dots for Avx2<'_> {
 }
 
 /// How far ahead of the block being summed a short block's records are prefetched, in
-/// bytes; blocks longer than this prefetch the next block.
-const PREFETCH_AHEAD: usize = 2048;
+/// bytes. Measured on a Zen 5 EPYC (AVX-512) with 48 MiB tables: 2 KiB ahead left the
+/// 32-, 64- and 128-byte scans waiting on memory (1.85, 1.64, 2.47 ms), 8 KiB took them to
+/// 1.66, 1.35, 1.36 ms (the AVX2 EPYC of the earlier figures was tuned at 2 KiB).
+const PREFETCH_AHEAD: usize = 8192;
+
+/// Blocks longer than this many bytes prefetch the next block line by line instead,
+/// as the same lines of this one are read.
+const SPREAD_ABOVE: usize = 2048;
 
 /// A hint to fetch the cache line of `bytes[at]` (past the end too: it never faults).
 #[inline]
@@ -141,7 +147,7 @@ fn dots8(
     let chunks = n / 16;
     // Short blocks: the whole block PREFETCH_AHEAD bytes on, now. Long ones: each line of
     // the next block as the same line of this one is read (`sum`), spread out.
-    let spread = span > PREFETCH_AHEAD;
+    let spread = span > SPREAD_ABOVE;
     if !spread {
         for line in (0..span).step_by(64) {
             prefetch(bytes, first * stride + PREFETCH_AHEAD + line);
