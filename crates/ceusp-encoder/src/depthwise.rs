@@ -1,5 +1,6 @@
 //! [`NativeDepthwise`]: our own tract op for the float depthwise convolutions (ConvNeXt's
-//! 7×7), which the rewrite [`super::rewrite::native_depthwise`] puts in place of tract's.
+//! 7×7, EfficientNet-Lite's 3×3 and 5×5), which the rewrite
+//! [`super::rewrite::native_depthwise`] puts in place of tract's.
 //!
 //! tract's `DepthWiseConv` is generic Rust compiled for the build's baseline (SSE2 on
 //! x86-64): measured 12–17 ns per output element channel-last, 5–44 channel-first. This
@@ -284,24 +285,25 @@ impl EvalOp for NativeDepthwise {
             image_in.iter().product::<usize>(),
             image_out.iter().product::<usize>(),
         );
-        let x = input.try_as_plain_ram()?;
-        let mut y = output.try_as_plain_ram_mut()?;
-        SCRATCH.with_borrow_mut(|scratch| {
-            for i in 0..n {
-                let (a, b) = (i * len_in..(i + 1) * len_in, i * len_out..(i + 1) * len_out);
-                let src = match self.input_i8 {
-                    Some(end) => Source::I8(&x.as_slice::<i8>()?[a], end),
-                    None => Source::F32(&x.as_slice::<f32>()?[a]),
-                };
-                let dst = match self.output_i8 {
-                    Some(end) => Sink::I8(&mut y.as_slice_mut::<i8>()?[b], end),
-                    None => Sink::F32(&mut y.as_slice_mut::<f32>()?[b]),
-                };
-                self.image(src, dst, scratch)?;
-            }
-            TractResult::Ok(())
-        })?;
-        drop(y);
+        {
+            let x = input.try_as_plain_ram()?;
+            let mut y = output.try_as_plain_ram_mut()?;
+            SCRATCH.with_borrow_mut(|scratch| {
+                for i in 0..n {
+                    let (a, b) = (i * len_in..(i + 1) * len_in, i * len_out..(i + 1) * len_out);
+                    let src = match self.input_i8 {
+                        Some(end) => Source::I8(&x.as_slice::<i8>()?[a], end),
+                        None => Source::F32(&x.as_slice::<f32>()?[a]),
+                    };
+                    let dst = match self.output_i8 {
+                        Some(end) => Sink::I8(&mut y.as_slice_mut::<i8>()?[b], end),
+                        None => Sink::F32(&mut y.as_slice_mut::<f32>()?[b]),
+                    };
+                    self.image(src, dst, scratch)?;
+                }
+                TractResult::Ok(())
+            })?;
+        }
         Ok(tvec!(output.into_tvalue()))
     }
 }

@@ -371,7 +371,9 @@ mod tests {
         }
     }
 
+    /// tract's `Max` then `Min`, spelled so: `clamp` differs from them on NaN.
     #[test]
+    #[allow(clippy::manual_clamp)]
     fn the_ends_are_tracts_ops() {
         use tract_onnx::tract_core::ops::quant::quantize_linear_f32_i8;
         let din = Int8Input {

@@ -6,8 +6,10 @@
 //! and 8 lanes, with fixed-size arrays the compiler keeps in vector registers; four pixels
 //! of an interior row share each weight load. The loop body is compiled three times: with
 //! AVX-512, with AVX2 + FMA (picked at run time on x86-64) and for the build's baseline
-//! (NEON with fused multiply-add on aarch64). tract's own depthwise kernel is generic
-//! Rust built for the baseline, SSE2 on x86-64, which is why this one pays.
+//! (NEON with fused multiply-add on aarch64), and each once more unfused
+//! ([`nhwc_unfused`]: every product rounded before it is added, as tract does). tract's
+//! own depthwise kernel is generic Rust built for the baseline, SSE2 on x86-64, which is
+//! why this one pays.
 //!
 //! Pure Rust, no tract types: the op around it validates shapes and calls [`nhwc`], which
 //! checks every slice against the geometry once; the inner loops then read lane blocks
@@ -217,83 +219,6 @@ pub fn variant() -> &'static str {
         Isa::Avx2Fma => "avx2+fma",
         Isa::Baseline if cfg!(target_arch = "aarch64") => "neon+fma",
         Isa::Baseline => "baseline",
-    }
-}
-
-/// Side of the square tiles the transposes move: 16 rows of 16 floats, one cache line
-/// each, stay in L1 while they are filled.
-const TILE: usize = 16;
-
-/// Transposes `c` planes of `hw` floats (`src`, channel-first) into `hw` pixels of `c`
-/// channels (`dst`, channel-last), tile by tile.
-pub fn channels_last(c: usize, hw: usize, src: &[f32], dst: &mut [f32]) {
-    transpose_map(c, hw, src, dst, |v| v)
-}
-
-/// The inverse of [`channels_last`].
-pub fn channels_first(c: usize, hw: usize, src: &[f32], dst: &mut [f32]) {
-    transpose_map(hw, c, src, dst, |v| v)
-}
-
-/// `dst[j][i] = f(src[i][j])` for a `rows × cols` row-major `src`: a transpose that also
-/// converts each element on the way (the int8 ends of [`super::NativeDepthwise`]).
-/// Compiled with AVX2 where the CPU has it, so that `f`'s rounding is one instruction
-/// (`roundps`; the SSE2 baseline has none and calls a software routine).
-pub fn transpose_map<S: Copy, D>(
-    rows: usize,
-    cols: usize,
-    src: &[S],
-    dst: &mut [D],
-    f: impl Fn(S) -> D,
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2.
-            return unsafe { transpose_map_avx2(rows, cols, src, dst, f) };
-        }
-    }
-    transpose_tiles(rows, cols, src, dst, f)
-}
-
-/// Each element through `f`, in place of a transpose (channel-last maps), compiled as
-/// [`transpose_map`] is.
-pub fn map<S: Copy, D>(src: &[S], dst: &mut [D], f: impl Fn(S) -> D) {
-    transpose_map(1, src.len().min(dst.len()), src, dst, f)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn transpose_map_avx2<S: Copy, D>(
-    rows: usize,
-    cols: usize,
-    src: &[S],
-    dst: &mut [D],
-    f: impl Fn(S) -> D,
-) {
-    transpose_tiles(rows, cols, src, dst, f)
-}
-
-#[inline(always)]
-fn transpose_tiles<S: Copy, D>(
-    rows: usize,
-    cols: usize,
-    src: &[S],
-    dst: &mut [D],
-    f: impl Fn(S) -> D,
-) {
-    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
-    for r0 in (0..rows).step_by(TILE) {
-        let r1 = (r0 + TILE).min(rows);
-        for c0 in (0..cols).step_by(TILE) {
-            let c1 = (c0 + TILE).min(cols);
-            for r in r0..r1 {
-                let line = &src[r * cols + c0..r * cols + c1];
-                for (j, &v) in (c0..c1).zip(line) {
-                    dst[j * rows + r] = f(v);
-                }
-            }
-        }
     }
 }
 
@@ -611,17 +536,6 @@ mod tests {
         assert!(Geometry::new(8, 2, 2, (7, 7), (0, 0), (0, 0)).is_none());
         assert!(Geometry::new(0, 2, 2, (1, 1), (0, 0), (0, 0)).is_none());
         assert!(Geometry::new(usize::MAX, 2, 2, (1, 1), (0, 0), (0, 0)).is_none());
-    }
-
-    #[test]
-    fn transposes_round_trip() {
-        let x = noise(3 * 20, 7);
-        let mut t = vec![0.0; 60];
-        let mut back = vec![0.0; 60];
-        channels_last(3, 20, &x, &mut t);
-        assert_eq!(t[3 * 5 + 2], x[2 * 20 + 5]);
-        channels_first(3, 20, &t, &mut back);
-        assert_eq!(back, x);
     }
 
     /// The variants a CPU with these features must run, asked independently of

@@ -595,7 +595,7 @@ mod tests {
             let x = (0..k * pixels).map(|_| byte(&mut rng)).collect();
             let w = (0..m * k).map(|_| byte(&mut rng)).collect();
             // Symmetric weights (our recipes', which the VNNI kernel takes) or not.
-            let symmetric = seed % 2 == 0;
+            let symmetric = seed.is_multiple_of(2);
             let w0 = (0..m)
                 .map(|_| {
                     if symmetric {
