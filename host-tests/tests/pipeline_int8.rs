@@ -277,10 +277,11 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
         let (e, a) = (exact.rewrites_applied(), ours.rewrites_applied());
         println!("new model, {precision}: exact rewrites {e:?}; all {a:?}");
         if precision == "int8" {
-            // Every depthwise conv but the four stride-2 ones runs natively; where the CPU
-            // has our int8 kernel, 33 of the 37 quantized 1×1 convs (the other four, RCA
-            // channel-MLP convs on pooled maps, lower to another einsum and stay tract's).
-            assert_eq!(a.native_depthwise, 12, "{a:?}");
+            // All 16 depthwise convs run natively (the four stride-2 ones too); where the
+            // CPU has our int8 kernel, 33 of the 37 quantized 1×1 convs (the other four,
+            // RCA channel-MLP convs on pooled maps, lower to another einsum and stay
+            // tract's).
+            assert_eq!(a.native_depthwise, 16, "{a:?}");
             let want = if ceusp_encoder::pointwise::kernel::accelerated() {
                 33
             } else {

@@ -34,7 +34,7 @@ use tract_onnx::tract_core::internal::*;
 pub use ends::{Int8Input, Int8Output};
 pub use kernel::Geometry;
 
-/// A stride-1, undilated, float depthwise convolution with constant weights and bias, on
+/// An undilated float depthwise convolution (any stride) with constant weights and bias, on
 /// `N×C×H×W` (`channels_last == false`) or `N×H×W×C` maps, or the same without the batch
 /// axis (`batched == false`: tract drops it from single-image plans); optionally from and
 /// to i8 maps ([`Int8Input`], [`Int8Output`]).

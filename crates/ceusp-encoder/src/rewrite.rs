@@ -569,7 +569,7 @@ fn is_quantized(model: &TypedModel) -> bool {
     })
 }
 
-/// Replaces a float depthwise convolution (stride 1, no dilation, constant weights and
+/// Replaces a float depthwise convolution (any stride, no dilation, constant weights and
 /// bias, `NCHW` or `NHWC`) by [`NativeDepthwise`], in the layout it has.
 pub fn native_depthwise(
     model: &TypedModel,
@@ -591,9 +591,14 @@ pub fn native_depthwise(
         return Ok(None);
     }
     let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
-    if spec.kernel_shape.len() != 2 || !ones(&spec.strides) || !ones(&spec.dilations) {
+    if spec.kernel_shape.len() != 2 || !ones(&spec.dilations) {
         return Ok(None);
     }
+    let (sy, sx) = match spec.strides.as_deref() {
+        None => (1, 1),
+        Some(&[sy, sx]) => (sy, sx),
+        Some(_) => return Ok(None),
+    };
     let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
     let (h, w, c_in) = match (channels_last, &dims[batched as usize..]) {
         (false, &[Some(c), Some(h), Some(w)]) | (true, &[Some(h), Some(w), Some(c)]) => (h, w, c),
@@ -612,14 +617,15 @@ pub fn native_depthwise(
     {
         return Ok(None);
     }
-    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[1, 1]);
-    let Some(geometry) = Geometry::new(
+    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[sy, sx]);
+    let Some(geometry) = Geometry::strided(
         c,
         h,
         w,
         (kh, kw),
         (pads[0].pad_before, pads[0].pad_after),
         (pads[1].pad_before, pads[1].pad_after),
+        (sy, sx),
     ) else {
         return Ok(None);
     };

@@ -1,5 +1,5 @@
-//! The arithmetic of [`super::NativeDepthwise`]: a stride-1, undilated depthwise
-//! convolution over one channel-last image, vectorised over channels.
+//! The arithmetic of [`super::NativeDepthwise`]: an undilated depthwise convolution (any
+//! stride) over one channel-last image, vectorised over channels.
 //!
 //! Each output pixel is `bias + Σ w[tap] · x[pixel + tap]` over the taps that fall inside
 //! the image (the zero padding is skipped, not multiplied). Channels go in blocks of 16
@@ -16,7 +16,7 @@
 //! unchecked (checked under `debug_assertions`, which the debug test run has on), and the
 //! target-feature variants are called after the CPU reported the feature.
 
-/// One depthwise convolution over one `H×W×C` image (stride 1, no dilation).
+/// One depthwise convolution over one `H×W×C` image (no dilation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Geometry {
     /// Channels (the innermost, contiguous axis).
@@ -33,31 +33,48 @@ pub struct Geometry {
     pub pad_top: usize,
     /// Zero columns left of the image.
     pub pad_left: usize,
-    /// Output height: `h + pad_top + pad_bottom − kh + 1`.
+    /// Vertical stride.
+    pub stride_h: usize,
+    /// Horizontal stride.
+    pub stride_w: usize,
+    /// Output height: `(h + pad_top + pad_bottom − kh) / stride_h + 1`.
     pub out_h: usize,
-    /// Output width: `w + pad_left + pad_right − kw + 1`.
+    /// Output width: `(w + pad_left + pad_right − kw) / stride_w + 1`.
     pub out_w: usize,
 }
 
 impl Geometry {
-    /// The geometry of a `kh×kw` kernel over `h×w×c` with the given zero padding, or
-    /// `None` when a dimension is zero, the output would be empty, or a size overflows.
-    #[allow(clippy::too_many_arguments)]
+    /// The geometry of a stride-1 `kh×kw` kernel over `h×w×c` with the given zero
+    /// padding, or `None` when a dimension is zero, the output would be empty, or a size
+    /// overflows.
     pub fn new(
+        c: usize,
+        h: usize,
+        w: usize,
+        kernel: (usize, usize),
+        pad_y: (usize, usize),
+        pad_x: (usize, usize),
+    ) -> Option<Geometry> {
+        Self::strided(c, h, w, kernel, pad_y, pad_x, (1, 1))
+    }
+
+    /// [`Geometry::new`] with strides `(stride_h, stride_w)` (`None` for a zero stride).
+    pub fn strided(
         c: usize,
         h: usize,
         w: usize,
         (kh, kw): (usize, usize),
         (pad_top, pad_bottom): (usize, usize),
         (pad_left, pad_right): (usize, usize),
+        (stride_h, stride_w): (usize, usize),
     ) -> Option<Geometry> {
-        if c == 0 || h == 0 || w == 0 || kh == 0 || kw == 0 {
+        if c == 0 || h == 0 || w == 0 || kh == 0 || kw == 0 || stride_h == 0 || stride_w == 0 {
             return None;
         }
         let padded_h = h.checked_add(pad_top)?.checked_add(pad_bottom)?;
         let padded_w = w.checked_add(pad_left)?.checked_add(pad_right)?;
-        let out_h = padded_h.checked_sub(kh - 1)?;
-        let out_w = padded_w.checked_sub(kw - 1)?;
+        let out_h = padded_h.checked_sub(kh)? / stride_h + 1;
+        let out_w = padded_w.checked_sub(kw)? / stride_w + 1;
         let g = Geometry {
             c,
             h,
@@ -66,6 +83,8 @@ impl Geometry {
             kw,
             pad_top,
             pad_left,
+            stride_h,
+            stride_w,
             out_h,
             out_w,
         };
@@ -74,8 +93,8 @@ impl Geometry {
         g.input_len()?;
         g.output_len()?;
         g.weights_len()?;
-        isize::try_from(padded_h.checked_add(kh)?).ok()?;
-        isize::try_from(padded_w.checked_add(kw)?).ok()?;
+        isize::try_from(padded_h.checked_add(kh)?.checked_mul(stride_h)?).ok()?;
+        isize::try_from(padded_w.checked_add(kw)?.checked_mul(stride_w)?).ok()?;
         (out_h > 0 && out_w > 0).then_some(g)
     }
 
@@ -94,10 +113,11 @@ impl Geometry {
         self.kh.checked_mul(self.kw)?.checked_mul(self.c)
     }
 
-    /// The taps `lo..hi` along one axis that land inside the image for output `o`.
+    /// The taps `lo..hi` along one axis that land inside the image for the output whose
+    /// tap 0 sits at padded position `at` (the output index times the stride).
     #[inline(always)]
-    fn taps(o: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
-        let first = o as isize - pad as isize; // input index of tap 0
+    fn taps(at: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
+        let first = at as isize - pad as isize; // input index of tap 0
         let lo = (-first).clamp(0, k as isize) as usize;
         let hi = (len as isize - first).clamp(lo as isize, k as isize) as usize;
         (lo, hi)
@@ -342,10 +362,12 @@ const PIXELS: usize = 4;
 /// Inlined into each target-feature variant, so each compiles for its own vector width.
 #[inline(always)]
 fn image<const FMA: bool>(g: &Geometry, s: Slices, out: &mut [f32]) {
-    // Outputs whose horizontal taps all fall inside the image.
-    let interior = g.pad_left..(g.w + g.pad_left + 1).saturating_sub(g.kw);
+    // Outputs whose horizontal taps all fall inside the image: `ox·stride ≥ pad_left` and
+    // `ox·stride − pad_left + kw ≤ w`.
+    let sx = g.stride_w;
+    let interior = g.pad_left.div_ceil(sx)..(g.w + g.pad_left + sx).saturating_sub(g.kw) / sx;
     for oy in 0..g.out_h {
-        let dy = Geometry::taps(oy, g.pad_top, g.kh, g.h);
+        let dy = Geometry::taps(oy * g.stride_h, g.pad_top, g.kh, g.h);
         let mut ox = 0;
         while ox < g.out_w {
             // SAFETY (both calls): `nhwc` sized the slices for `g`; `dy` and `dx` come
@@ -354,7 +376,7 @@ fn image<const FMA: bool>(g: &Geometry, s: Slices, out: &mut [f32]) {
                 unsafe { channels::<FMA, PIXELS>(g, s, out, oy, ox, dy, (0, g.kw)) };
                 ox += PIXELS;
             } else {
-                let dx = Geometry::taps(ox, g.pad_left, g.kw, g.w);
+                let dx = Geometry::taps(ox * sx, g.pad_left, g.kw, g.w);
                 unsafe { channels::<FMA, 1>(g, s, out, oy, ox, dy, dx) };
                 ox += 1;
             }
@@ -405,9 +427,9 @@ unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
 /// dx.0..dx.1`.
 ///
 /// Safety: the slices are sized for `g` ([`nhwc`] checks), `cb + L ≤ c`, and the tap
-/// ranges keep every input row `oy + dy − pad_top` in `0..h` and column
-/// `ox + p + dx − pad_left` in `0..w`: what `Geometry::taps` computes, and what the
-/// interior test in `image` guarantees for the P pixels sharing one range.
+/// ranges keep every input row `oy·stride_h + dy − pad_top` in `0..h` and column
+/// `(ox + p)·stride_w + dx − pad_left` in `0..w`: what `Geometry::taps` computes, and what
+/// the interior test in `image` guarantees for the P pixels sharing one range.
 #[inline(always)]
 unsafe fn block<const FMA: bool, const L: usize, const P: usize>(
     g: &Geometry,
@@ -420,11 +442,12 @@ unsafe fn block<const FMA: bool, const L: usize, const P: usize>(
     // SAFETY (all `lanes` calls): the indices below are in bounds by the contract above.
     let mut acc = [unsafe { *lanes::<L>(s.b, cb) }; P];
     for ty in dy.0..dy.1 {
-        let row = (oy + ty - g.pad_top) * g.w;
+        let row = (oy * g.stride_h + ty - g.pad_top) * g.w;
         for tx in dx.0..dx.1 {
             let wv = unsafe { lanes::<L>(s.w, (ty * g.kw + tx) * g.c + cb) };
             for (p, a) in acc.iter_mut().enumerate() {
-                let xv = unsafe { lanes::<L>(s.x, (row + ox + p + tx - g.pad_left) * g.c + cb) };
+                let col = (ox + p) * g.stride_w + tx - g.pad_left;
+                let xv = unsafe { lanes::<L>(s.x, (row + col) * g.c + cb) };
                 for l in 0..L {
                     a[l] = if FMA {
                         wv[l].mul_add(xv[l], a[l])
@@ -461,8 +484,8 @@ mod tests {
                     let mut acc = b[c] as f64;
                     for ty in 0..g.kh {
                         for tx in 0..g.kw {
-                            let iy = oy as isize + ty as isize - g.pad_top as isize;
-                            let ix = ox as isize + tx as isize - g.pad_left as isize;
+                            let iy = (oy * g.stride_h + ty) as isize - g.pad_top as isize;
+                            let ix = (ox * g.stride_w + tx) as isize - g.pad_left as isize;
                             if (0..g.h as isize).contains(&iy) && (0..g.w as isize).contains(&ix) {
                                 let xi = (iy as usize * g.w + ix as usize) * g.c + c;
                                 acc += w[(ty * g.kw + tx) * g.c + c] as f64 * x[xi] as f64;
@@ -589,8 +612,8 @@ mod tests {
                     let (mut acc, mut m) = (b[c], b[c].abs() as f64);
                     for ty in 0..g.kh {
                         for tx in 0..g.kw {
-                            let iy = oy as isize + ty as isize - g.pad_top as isize;
-                            let ix = ox as isize + tx as isize - g.pad_left as isize;
+                            let iy = (oy * g.stride_h + ty) as isize - g.pad_top as isize;
+                            let ix = (ox * g.stride_w + tx) as isize - g.pad_left as isize;
                             if (0..g.h as isize).contains(&iy) && (0..g.w as isize).contains(&ix) {
                                 let xv = x[(iy as usize * g.w + ix as usize) * g.c + c];
                                 let wv = w[(ty * g.kw + tx) * g.c + c];
@@ -717,6 +740,44 @@ mod tests {
         }
     }
 
+    /// Strides: EfficientNet-Lite's stride-2 3×3 and 5×5 "same" convs, odd sizes, unequal
+    /// strides, a stride past the kernel.
+    #[test]
+    fn every_variant_on_strided_cases() {
+        type Strided = (
+            usize,
+            usize,
+            usize,
+            (usize, usize),
+            (usize, usize),
+            (usize, usize),
+            (usize, usize),
+        );
+        let cases: [Strided; 6] = [
+            (96, 12, 12, (3, 3), (1, 1), (1, 1), (2, 2)),
+            (144, 9, 10, (5, 5), (2, 2), (2, 2), (2, 2)),
+            (17, 7, 7, (3, 3), (1, 1), (1, 1), (2, 2)),
+            (8, 5, 11, (5, 5), (2, 2), (2, 2), (2, 1)),
+            (9, 4, 9, (2, 2), (0, 1), (1, 0), (3, 2)),
+            (24, 13, 17, (3, 3), (0, 0), (0, 0), (4, 4)),
+        ];
+        let cases = if cfg!(miri) { &cases[2..4] } else { &cases[..] };
+        for (i, &(c, h, w, k, py, px, st)) in cases.iter().enumerate() {
+            let g = Geometry::strided(c, h, w, k, py, px, st).unwrap();
+            let (pad_h, pad_w) = (h + py.0 + py.1, w + px.0 + px.1);
+            assert_eq!(
+                (g.out_h, g.out_w),
+                ((pad_h - k.0) / st.0 + 1, (pad_w - k.1) / st.1 + 1)
+            );
+            let seed = 500 + i as u64;
+            let x = values(g.input_len().unwrap(), seed, false);
+            let wt = values(g.weights_len().unwrap(), seed + 100, false);
+            let b = values(c, seed + 200, false);
+            assert_eq!(check_all(&g, &x, &wt, &b), expected_variants());
+        }
+        assert!(Geometry::strided(8, 4, 4, (3, 3), (1, 1), (1, 1), (0, 1)).is_none());
+    }
+
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig {
             cases: if cfg!(miri) { 4 } else { 256 },
@@ -729,10 +790,11 @@ mod tests {
             (h, w) in if cfg!(miri) { (1usize..=5, 1usize..=5) } else { (1usize..=12, 1usize..=12) },
             (kh, kw) in if cfg!(miri) { (1usize..=4, 1usize..=4) } else { (1usize..=7, 1usize..=7) },
             pads in proptest::array::uniform4(0usize..=if cfg!(miri) { 3 } else { 7 }),
+            strides in (1usize..=3, 1usize..=3),
             seed in proptest::prelude::any::<u64>(),
             extremes in proptest::prelude::any::<bool>(),
         ) {
-            let Some(g) = Geometry::new(c, h, w, (kh, kw), (pads[0], pads[1]), (pads[2], pads[3])) else {
+            let Some(g) = Geometry::strided(c, h, w, (kh, kw), (pads[0], pads[1]), (pads[2], pads[3]), strides) else {
                 return Ok(());
             };
             let x = values(g.input_len().unwrap(), seed, extremes);

@@ -261,6 +261,17 @@ fn depthwise(c: usize, h: usize, w: usize, k: usize) -> TypedModel {
 
 /// A float depthwise `k×k` "same" convolution of `x` (`1×C×H×W`).
 fn wire_depthwise(m: &mut TypedModel, x: OutletId, c: usize, k: usize) -> OutletId {
+    wire_depthwise_strided(m, x, c, k, 1)
+}
+
+/// The same with a stride (EfficientNet-Lite's downsampling 3×3 and 5×5).
+fn wire_depthwise_strided(
+    m: &mut TypedModel,
+    x: OutletId,
+    c: usize,
+    k: usize,
+    stride: usize,
+) -> OutletId {
     let kernel = m.add_const("k", random(&[c, 1, k, k], 99, 0.5)).unwrap();
     let bias = m.add_const("b", random(&[c], 98, 1.0)).unwrap();
     let p = k / 2;
@@ -270,7 +281,7 @@ fn wire_depthwise(m: &mut TypedModel, x: OutletId, c: usize, k: usize) -> Outlet
             kernel_shape: tvec![k, k],
             padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
             dilations: None,
-            strides: None,
+            strides: (stride > 1).then(|| tvec![stride, stride]),
             input_channels: c,
             output_channels: c,
         },
@@ -498,6 +509,21 @@ fn native_depthwise_on_a_depthwise_conv() {
             (1, 0)
         );
         assert_eq!(has::<NativeDepthwise>(&all), 1);
+    }
+    // Stride 2, as EfficientNet-Lite downsamples: 3×3 and 5×5 over even and odd maps.
+    for (c, h, w, k) in [(16, 12, 12, 3), (24, 9, 11, 5)] {
+        let mut model = TypedModel::default();
+        let x = model.add_source("x", f32::fact([1, c, h, w])).unwrap();
+        let y = wire_depthwise_strided(&mut model, x, c, k, 2);
+        model.select_output_outlets(&[y]).unwrap();
+        let rule = only(|r| r.native_depthwise = true);
+        let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 1.0, 1e-5);
+        let op = ours
+            .nodes()
+            .iter()
+            .find_map(|n| n.op_as::<NativeDepthwise>())
+            .unwrap();
+        assert_eq!((op.geometry.stride_h, op.geometry.stride_w), (2, 2));
     }
 }
 
