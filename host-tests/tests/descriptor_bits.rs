@@ -14,26 +14,47 @@ use ceusp_encoder::{kernel_isa, Encoder, InputContract};
 use sha2::{Digest, Sha256};
 
 /// (kernel ISA, model, case, SHA-256 of the descriptor's little-endian f32 bits).
-/// Recorded for the three-style bundled model on the AVX2-only EPYC host; the previous
-/// model's AVX-512 values went with it (an AVX-512 host prints its values to record).
+/// Recorded for the three-style bundled model: on a Zen 5 EPYC (AVX-512 VNNI), and the
+/// int8 model's on the AVX2-only EPYC. The int8 descriptors are stock tract's bit for bit
+/// (our int8 kernels compute tract's integers and roundings), so the AVX2 values held
+/// when the native int8 kernels came in; the f32 model's AVX2 values went when its
+/// stride-2 depthwise convs moved to our fused kernel (an AVX2 host prints them to record).
 const RECORDED: &[(&str, &str, &str, &str)] = &[
     (
-        "x86_64,avx,avx2,fma,f16c",
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "f32",
         "drone_H80",
-        "1cc40458c4a5deddaec3dc69f0fab4eb567040c0e055b54dcac5fb7a6607c8bc",
+        "cd432ff9f07b0e96ca9753fe6a3c124c81e1ecfb9caf89cf20bba8f718fc6e8b",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c",
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "f32",
         "sat_H80",
-        "608b6c81c1cbd5788eef29432f8d5abf9a5fa0313a030e618c34802a67f8690f",
+        "0eb4be9c0b3420596fa4da3d10e85015c15567b6edc9253c5955466f9aaa2afa",
     ),
     (
-        "x86_64,avx,avx2,fma,f16c",
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "f32",
         "drone_H80_posed",
-        "4e18ab8efb8c4456edbfc9d0f5933db3657edcda88bfd109f67ce71900a5331f",
+        "3ac1936ac9949ac060d4a0a24de935166e1a886e59a957bbc00048271dd589c4",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
+        "int8",
+        "drone_H80",
+        "5bcebd07649f0d1ac8537d4ffd07ea09f91c61aef0d767ccf2b35ae1beb467a7",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
+        "int8",
+        "sat_H80",
+        "b52b72a498dafcdb8162d204560b3aaab95588332c403c76e3aca4c8b9520405",
+    ),
+    (
+        "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
+        "int8",
+        "drone_H80_posed",
+        "db60d24b3a192dd4b43bd477808c7874b384e536262e0fc36b98fad5ee9a5c8d",
     ),
     (
         "x86_64,avx,avx2,fma,f16c",
