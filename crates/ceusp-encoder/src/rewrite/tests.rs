@@ -498,7 +498,7 @@ fn native_depthwise_on_a_depthwise_conv() {
     for (c, h, w) in [(16, 6, 7), (20, 5, 5), (9, 10, 12)] {
         let model = depthwise(c, h, w, 7);
         let rule = only(|r| r.native_depthwise = true);
-        // Another summation order: within float rounding of tract's.
+        // Fused multiply-adds in a float model: within float rounding of tract's.
         let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 1.0, 1e-5);
         assert_eq!(has::<NativeDepthwise>(&ours), 1, "{ours}");
         rule_alone(&model, &native_depthwise, is_conv, 1.0, 1e-5);
