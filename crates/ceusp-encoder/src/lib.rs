@@ -23,6 +23,7 @@
 #![warn(missing_docs)]
 
 pub mod depthwise;
+mod lanes;
 pub mod lut;
 pub mod pointwise;
 pub mod preprocess;

@@ -150,6 +150,7 @@ fn scalar<S: Copy, D>(
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{scalar, Int8Input, Int8Output};
+    use crate::lanes::x86::saturate_i8x8;
     use core::arch::x86_64::*;
 
     pub fn available() -> bool {
@@ -283,13 +284,7 @@ mod avx2 {
                     _mm256_mul_ps(c, scale),
                 );
                 let q = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(q, min), max));
-                let q = _mm256_add_epi32(q, zp);
-                // Saturating packs: the clamp to i8 (lanes 0–3 low half, 4–7 high half).
-                let q16 = _mm256_packs_epi32(q, q);
-                let q8 = _mm256_packs_epi16(q16, q16);
-                let low = _mm_cvtsi128_si32(_mm256_castsi256_si128(q8)) as u32;
-                let high = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(q8)) as u32;
-                let bytes = low as u64 | (high as u64) << 32;
+                let bytes = saturate_i8x8(_mm256_add_epi32(q, zp));
                 // SAFETY: eight bytes from `j·rows + i`, `i + 8 ≤ rows`.
                 unsafe { (dst.as_mut_ptr().add(j * rows + i) as *mut u64).write_unaligned(bytes) };
             },

@@ -273,6 +273,7 @@ pub fn accelerated() -> bool {
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{Pointwise, PIXELS, ROWS};
+    use crate::lanes::x86::saturate_i8x8;
     use core::arch::x86_64::*;
     use std::cell::RefCell;
 
@@ -378,14 +379,7 @@ mod avx2 {
                 let f = _mm256_mul_ps(_mm256_cvtepi32_ps(a), scale);
                 // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
                 let q = _mm256_cvtps_epi32(_mm256_max_ps(_mm256_min_ps(f, hi), lo));
-                let q = _mm256_add_epi32(q, zp);
-                // Saturating packs: the clamp to i8. Lanes 0–3 end up in the low 32 bits
-                // of the low half, lanes 4–7 in those of the high half.
-                let q16 = _mm256_packs_epi32(q, q);
-                let q8 = _mm256_packs_epi16(q16, q16);
-                let low = _mm_cvtsi128_si32(_mm256_castsi256_si128(q8)) as u32;
-                let high = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(q8)) as u32;
-                let bytes = (low as u64 | (high as u64) << 32).to_le_bytes();
+                let bytes = saturate_i8x8(_mm256_add_epi32(q, zp)).to_le_bytes();
                 let start = (block + b) * PIXELS;
                 let n = (pixels - start).min(PIXELS);
                 let dst = &mut out[m * pixels + start..m * pixels + start + n];
