@@ -841,6 +841,52 @@ pub fn native_pointwise(
     {
         return Ok(None);
     }
+    let Some(layout) = pointwise_layout(op, x, y) else {
+        return Ok(None);
+    };
+    let Some(conv) = pointwise_conv(model, node, &layout, scales)? else {
+        return Ok(None);
+    };
+    let (axis, added) = (layout.axis, layout.added);
+    let op = NativePointwiseI8 {
+        axis,
+        conv: Arc::new(conv),
+        output_type: y.datum_type,
+    };
+    let mut patch = patch_once("native-pointwise", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let mut wire = patch.wire_node(&node.name, op, &[input])?[0];
+    for (i, &at) in added.iter().enumerate() {
+        wire = patch.wire_node(
+            format!("{}.unit_axis{i}", node.name),
+            AxisOp::Add(at),
+            &[wire],
+        )?[0];
+    }
+    let fact = patch.outlet_fact(wire)?;
+    if fact.datum_type != y.datum_type || fact.shape != y.shape {
+        return Ok(None);
+    }
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Where a quantized einsum's axes sit, when it is a 1×1 convolution of one map.
+struct PointwiseLayout {
+    /// The channel axis of the map (and of the output, less the added unit axes).
+    axis: usize,
+    /// Output positions of unit axes the map does not have, in order.
+    added: Vec<usize>,
+    /// Input channels.
+    k: usize,
+    /// Output channels.
+    m: usize,
+    /// The kernel's output-channel axis (0: `[O, I]`, 1: `[I, O]`).
+    m_in_kernel: usize,
+}
+
+/// The [`PointwiseLayout`] of `op` (map fact `x`, output fact `y`), or `None`.
+fn pointwise_layout(op: &EinSum, x: &TypedFact, y: &TypedFact) -> Option<PointwiseLayout> {
     // The input-channel axis (in the map and the kernel, not the output), the
     // output-channel axis (in the kernel and the output), the map's other axes in the
     // output in their order, and unit axes of the output only (tract adds the batch axis
@@ -855,11 +901,11 @@ pub fn native_pointwise(
             (&[i], &[], &[o]) => kept.push((i, o)),
             (&[], &[], &[o]) if y.shape[o].is_one() => added.push(o),
             (&[], &[], &[]) => {}
-            _ => return Ok(None),
+            _ => return None,
         }
     }
     let (Some((axis, k_in_kernel)), Some((m_in_kernel, m_out))) = (k_axis, m_axis) else {
-        return Ok(None);
+        return None;
     };
     kept.push((axis, m_out));
     added.sort_unstable();
@@ -869,11 +915,30 @@ pub fn native_pointwise(
         o - before == i
     });
     if !in_place || kept.len() != x.rank() || k_in_kernel == m_in_kernel {
-        return Ok(None);
+        return None;
     }
     let (Ok(k), Ok(m)) = (x.shape[axis].to_usize(), y.shape[m_out].to_usize()) else {
-        return Ok(None);
+        return None;
     };
+    Some(PointwiseLayout {
+        axis,
+        added,
+        k,
+        m,
+        m_in_kernel,
+    })
+}
+
+/// The [`Pointwise`] of a quantized einsum laid out as `layout`: its eight constant
+/// inputs (kernel, bias, zero points and scales) read and folded, the scales taken from
+/// tract's plan; `None` when an input is not constant or not of the expected form.
+fn pointwise_conv(
+    model: &TypedModel,
+    node: &TypedNode,
+    layout: &PointwiseLayout,
+    scales: &TractScales,
+) -> TractResult<Option<Pointwise>> {
+    let (k, m, m_in_kernel) = (layout.k, layout.m, layout.m_in_kernel);
     let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
     let mut consts = Vec::with_capacity(8);
     for i in 1..9 {
@@ -946,30 +1011,7 @@ pub fn native_pointwise(
         }
     }
     let bias: Vec<i32> = (0..m).map(|o| at(&bias, o)).collect();
-    let Some(conv) = Pointwise::new(m, k, weights, &bias, x0[0], scale, y0[0]) else {
-        return Ok(None);
-    };
-    let op = NativePointwiseI8 {
-        axis,
-        conv: Arc::new(conv),
-        output_type: y.datum_type,
-    };
-    let mut patch = patch_once("native-pointwise", &node.name);
-    let input = patch.tap_model(model, node.inputs[0])?;
-    let mut wire = patch.wire_node(&node.name, op, &[input])?[0];
-    for (i, &at) in added.iter().enumerate() {
-        wire = patch.wire_node(
-            format!("{}.unit_axis{i}", node.name),
-            AxisOp::Add(at),
-            &[wire],
-        )?[0];
-    }
-    let fact = patch.outlet_fact(wire)?;
-    if fact.datum_type != y.datum_type || fact.shape != y.shape {
-        return Ok(None);
-    }
-    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
-    Ok(Some(patch))
+    Ok(Pointwise::new(m, k, weights, &bias, x0[0], scale, y0[0]))
 }
 
 /// The combined requantization scale of each quantized einsum in tract's own plan, by
