@@ -28,15 +28,11 @@ pub struct NativePointwiseI8 {
     pub axis: usize,
     /// The convolution.
     pub conv: Arc<Pointwise>,
-    /// The output's datum type (tract's: i8, with or without attached parameters).
-    pub output_type: DatumType,
 }
 
 impl PartialEq for NativePointwiseI8 {
     fn eq(&self, other: &Self) -> bool {
-        self.axis == other.axis
-            && Arc::ptr_eq(&self.conv, &other.conv)
-            && self.output_type == other.output_type
+        self.axis == other.axis && Arc::ptr_eq(&self.conv, &other.conv)
     }
 }
 
@@ -102,7 +98,6 @@ impl EvalOp for NativePointwiseI8 {
                 }
             }
         }
-        let output = output.cast_to_dt(self.output_type)?.into_owned();
         Ok(tvec!(output.into_tvalue()))
     }
 }
@@ -122,7 +117,7 @@ impl TypedOp for NativePointwiseI8 {
         );
         let mut shape: TVec<TDim> = input.shape.iter().cloned().collect();
         shape[self.axis] = self.conv.m.to_dim();
-        Ok(tvec!(self.output_type.fact(shape)))
+        Ok(tvec!(i8::fact(shape)))
     }
 
     fn cost(&self, inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
@@ -140,7 +135,7 @@ impl TypedOp for NativePointwiseI8 {
 mod tests {
     use super::*;
 
-    fn op(output_type: DatumType) -> NativePointwiseI8 {
+    fn op() -> NativePointwiseI8 {
         // 2 → 3 channels: w − w0 = [[1, -2], [0, 3], [5, 5]], x0 = 1, y0 = -1.
         let conv = Pointwise::new(
             3,
@@ -155,14 +150,13 @@ mod tests {
         NativePointwiseI8 {
             axis: 0,
             conv: Arc::new(conv),
-            output_type,
         }
     }
 
     #[test]
     fn computes_the_quantized_convolution() {
         let x = Tensor::from_shape(&[2, 2, 2], &[3i8, -4, 0, 127, 1, 2, -128, 5]).unwrap();
-        let y = op(i8::datum_type())
+        let y = op()
             .eval(&EvalContext::out_of_plan(), tvec!(x.into()))
             .unwrap();
         let y = y[0].try_as_plain_ram().unwrap();
@@ -181,27 +175,20 @@ mod tests {
     }
 
     #[test]
-    fn keeps_the_output_type_and_refuses_other_shapes() {
-        let qi8 = DatumType::QI8(QParams::ZpScale {
-            zero_point: -1,
-            scale: 0.25,
-        });
+    fn refuses_other_shapes_and_types() {
         let fact = i8::fact([2, 5]);
-        let out = op(qi8).output_facts(&[&fact]).unwrap();
-        assert_eq!(out[0].datum_type, qi8);
+        let out = op().output_facts(&[&fact]).unwrap();
+        assert_eq!(out[0].datum_type, i8::datum_type());
         assert_eq!(out[0].shape.as_concrete(), Some(&[3, 5][..]));
-        let y = op(qi8)
-            .eval(
-                &EvalContext::out_of_plan(),
-                tvec!(Tensor::zero::<i8>(&[2, 5]).unwrap().into()),
-            )
-            .unwrap();
-        assert_eq!(y[0].datum_type(), qi8);
-        assert!(op(qi8).output_facts(&[&i8::fact([3, 5])]).is_err());
-        assert!(op(qi8).output_facts(&[&f32::fact([2, 5])]).is_err());
+        assert!(op().output_facts(&[&i8::fact([3, 5])]).is_err());
+        assert!(op().output_facts(&[&f32::fact([2, 5])]).is_err());
         let wrong = Tensor::zero::<i8>(&[3, 5]).unwrap();
-        assert!(op(qi8)
+        assert!(op()
             .eval(&EvalContext::out_of_plan(), tvec!(wrong.into()))
+            .is_err());
+        let floats = Tensor::zero::<f32>(&[2, 5]).unwrap();
+        assert!(op()
+            .eval(&EvalContext::out_of_plan(), tvec!(floats.into()))
             .is_err());
     }
 }

@@ -833,8 +833,9 @@ pub fn native_pointwise(
     }
     let x = model.outlet_fact(node.inputs[0])?;
     let y = model.outlet_fact(OutletId::new(node.id, 0))?;
+    // Plain i8 in and out: a quantized output type would carry parameters of its own.
     if x.datum_type != i8::datum_type()
-        || y.datum_type.unquantized() != i8::datum_type()
+        || y.datum_type != i8::datum_type()
         || x.is_exotic()
         || op.axes.rank(InOut::In(0)) != x.rank()
         || op.axes.rank(InOut::In(1)) != 2
@@ -851,7 +852,6 @@ pub fn native_pointwise(
     let op = NativePointwiseI8 {
         axis,
         conv: Arc::new(conv),
-        output_type: y.datum_type,
     };
     let mut patch = patch_once("native-pointwise", &node.name);
     let input = patch.tap_model(model, node.inputs[0])?;
