@@ -131,11 +131,12 @@ fn optimize_with(
     }
     model.declutter()?;
     // The requantization scales of tract's own plan, for `native_pointwise`.
-    let scales = if rewrites.native_pointwise && pointwise::kernel::accelerated() {
-        Arc::new(TractScales::of(&model)?)
-    } else {
-        Arc::new(TractScales::default())
-    };
+    let scales =
+        if rewrites.native_pointwise && pointwise::kernel::accelerated() && is_quantized(&model) {
+            Arc::new(TractScales::of(&model)?)
+        } else {
+            Arc::new(TractScales::default())
+        };
     // tract's codegen passes; ours go in before its axis merge (index 1), except the
     // last one, which goes after its fusions.
     const TRACT_PASSES: usize = TRACT_CODEGEN_PASSES.len();
