@@ -1,8 +1,8 @@
-//! [`NativeLut`]: a 256-entry byte lookup table (the int8 model's GELU) run 64 bytes at a
-//! time with AVX-512 VBMI's two-table byte permute, in place of tract's `LookupTable`.
+//! [`NativeLut`]: a 256-entry byte lookup table (what tract folds an int8 GELU into, as in
+//! the ConvNeXt int8 models) run 64 bytes at a time with AVX-512 VBMI's two-table byte
+//! permute, in place of tract's `LookupTable`.
 //!
-//! tract looks the bytes up one at a time: measured about 0.55 ns per byte, 0.7 ms per
-//! image over the bundled int8 model's 12 GELUs. With VBMI (`vpermi2b`) two permutes pick
+//! tract looks the bytes up one at a time. With VBMI (`vpermi2b`) two permutes pick
 //! from the table's low and high halves and the index's top bit blends them. Without
 //! VBMI (or off x86-64) the lookup is the plain indexed loop. The rewrite
 //! [`super::rewrite::native_lut`] places it after tract's own fusions.

@@ -2,9 +2,7 @@
 //! the CPU it runs on, in place of tract's element-wise `QuantizeLinearI8`.
 //!
 //! tract rounds half to even with a bit trick in generic Rust built for the baseline
-//! (SSE2 on x86-64, which has no rounding instruction): measured about 1.8 ns per
-//! element, 0.8 ms per image on the bundled int8 model's 23 activation quantizers. This
-//! op computes the same integers (half to even, then the zero point, saturated) with
+//! (SSE2 on x86-64, which has no rounding instruction). This op computes the same integers (half to even, then the zero point, saturated) with
 //! the rounding instruction of AVX-512, AVX2 (`roundps`) or NEON (`frintn`), picked at
 //! run time on x86-64. The rewrite [`super::rewrite::native_quantize`] places it after
 //! tract's own fusions, on the quantizers those left.
