@@ -23,9 +23,10 @@ MAC_OPS = {"Conv": 1, "ConvInteger": 1, "QLinearConv": 3, "Gemm": 1, "MatMul": 1
            "MatMulInteger": 1, "QLinearMatMul": 3}  # op -> index of its weight input
 INT8_OPS = {"ConvInteger", "QLinearConv", "MatMulInteger", "QLinearMatMul"}
 # tract operators that carry a MAC op's arithmetic (or feed its kernel: packing, im2col),
-# ours included (NativePointwiseI8 does a quantized 1×1 conv's requantization too).
+# ours included (NativePointwiseI8 does a quantized 1×1 conv's requantization too,
+# NativePointwiseF32 a float one's bias and ReLU6).
 TRACT_COMPUTE = ("OptMatMul", "LazyIm2col", "Im2col", "DepthWiseConv", "NativeDepthwise",
-                 "NativePointwiseI8", "ConvUnary", "MatMatMul")
+                 "NativePointwiseI8", "NativePointwiseF32", "ConvUnary", "MatMatMul")
 CLASSES = [  # (class, precision, label)
     ("matmul", "int8", "1×1 conv / Gemm, int8 (QLinearConv)"),
     ("matmul", "f32", "1×1 conv / Gemm, f32"),

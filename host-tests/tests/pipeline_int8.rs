@@ -278,16 +278,16 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
         println!("new model, {precision}: exact rewrites {e:?}; all {a:?}");
         if precision == "int8" {
             // All 16 depthwise convs run natively (the four stride-2 ones too); where the
-            // CPU has our int8 kernel, 33 of the 37 quantized 1×1 convs (the other four,
-            // RCA channel-MLP convs on pooled maps, lower to another einsum and stay
-            // tract's).
+            // CPU has our kernels, all 37 quantized 1×1 convs (the RCA's channel MLPs on
+            // pooled maps included) and the six the recipe keeps float.
             assert_eq!(a.native_depthwise, 16, "{a:?}");
-            let want = if ceusp_encoder::pointwise::kernel::accelerated() {
-                33
-            } else {
-                0
-            };
-            assert_eq!(e.native_pointwise, want, "{e:?}");
+            let int8 = ceusp_encoder::pointwise::kernel::accelerated();
+            assert_eq!(e.native_pointwise, if int8 { 37 } else { 0 }, "{e:?}");
+            let float = ceusp_encoder::pointwise_f32::kernel::accelerated();
+            assert_eq!(e.native_pointwise_f32, if float { 6 } else { 0 }, "{e:?}");
+        } else if ceusp_encoder::pointwise_f32::kernel::accelerated() {
+            // The backbone's and the RCA's 1×1 convs over maps of 16 pixels or more.
+            assert_eq!(e.native_pointwise_f32, 35, "{e:?}");
         }
         // Bit for bit in int8: a float depthwise conv there feeds requantizations, where a
         // last-bit change flips the odd int8 step (which moved a descriptor component by up

@@ -13,6 +13,8 @@
 //! - [`depthwise_channels_last`], [`split_slow_reduction`]: layouts tract handles slowly.
 //! - [`native_pointwise`]: the quantized 1×1 convs (per-channel scales) as one pass each
 //!   on our [`NativePointwiseI8`], zero points and requantization fused (AVX2 CPUs).
+//! - [`native_pointwise_f32`]: the float 1×1 convs, with their bias and ReLU6, on our
+//!   [`NativePointwiseF32`], which reads the image without tract's packing pass.
 //! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
 //! - [`native_lut`]: the int8 GELU tables on our vectorised [`NativeLut`].
 //!
@@ -36,6 +38,7 @@ use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 use super::depthwise::{Geometry, Int8Input, Int8Output, NativeDepthwise};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseI8, Pointwise};
+use super::pointwise_f32::{self, NativePointwiseF32, PointwiseF32};
 use super::quantize::NativeQuantizeI8;
 
 /// Which rewrites run. [`crate::Encoder::load`] uses [`Rewrites::ALL`];
@@ -51,6 +54,9 @@ pub struct Rewrites {
     /// [`native_pointwise`]: quantized 1×1 convs run as [`NativePointwiseI8`] (where the
     /// CPU has its AVX2 kernel; elsewhere the rule leaves tract's).
     pub native_pointwise: bool,
+    /// [`native_pointwise_f32`]: float 1×1 convs run as [`NativePointwiseF32`] (where the
+    /// CPU has its AVX2 or AVX-512 kernel).
+    pub native_pointwise_f32: bool,
     /// [`native_depthwise`]: float depthwise convs run on our vectorised kernel
     /// ([`NativeDepthwise`]); where it fires, [`depthwise_channels_last`] has nothing left.
     pub native_depthwise: bool,
@@ -67,6 +73,7 @@ impl Rewrites {
         depthwise_channels_last: true,
         split_slow_reductions: true,
         native_pointwise: true,
+        native_pointwise_f32: true,
         native_depthwise: true,
         native_quantize: true,
         native_lut: true,
@@ -77,6 +84,7 @@ impl Rewrites {
         depthwise_channels_last: false,
         split_slow_reductions: false,
         native_pointwise: false,
+        native_pointwise_f32: false,
         native_depthwise: false,
         native_quantize: false,
         native_lut: false,
@@ -100,6 +108,8 @@ pub struct Applied {
     pub split_reductions: usize,
     /// Quantized 1×1 convs now run as [`NativePointwiseI8`].
     pub native_pointwise: usize,
+    /// Float 1×1 convs now run as [`NativePointwiseF32`].
+    pub native_pointwise_f32: usize,
     /// Depthwise convs now run as [`NativeDepthwise`].
     pub native_depthwise: usize,
     /// Quantizers now run as [`NativeQuantizeI8`].
@@ -165,6 +175,7 @@ fn optimize_with(
     // Added last, so it runs first (index 1) and claims the depthwise convs before
     // `depthwise_channels_last` sees them.
     let native = add(rewrites.native_depthwise, native_depthwise);
+    let pointwise_f32 = add(rewrites.native_pointwise_f32, native_pointwise_f32);
     // Before the spatial-axis merge, which would otherwise take these einsums first.
     let pointwise = add_at(
         rewrites.native_pointwise,
@@ -182,6 +193,7 @@ fn optimize_with(
         channels_last_depthwise: channels_last.load(Ordering::Relaxed),
         split_reductions: reductions.load(Ordering::Relaxed),
         native_pointwise: pointwise.load(Ordering::Relaxed),
+        native_pointwise_f32: pointwise_f32.load(Ordering::Relaxed),
         native_depthwise: native.load(Ordering::Relaxed),
         native_quantize: quantize.load(Ordering::Relaxed),
         native_lut: lut.load(Ordering::Relaxed),
@@ -849,21 +861,14 @@ pub fn native_pointwise(
     let Some(conv) = pointwise_conv(model, node, &layout, scales)? else {
         return Ok(None);
     };
-    let (axis, added) = (layout.axis, layout.added);
     let op = NativePointwiseI8 {
-        axis,
+        axis: layout.axis,
         conv: Arc::new(conv),
     };
     let mut patch = patch_once("native-pointwise", &node.name);
     let input = patch.tap_model(model, node.inputs[0])?;
-    let mut wire = patch.wire_node(&node.name, op, &[input])?[0];
-    for (i, &at) in added.iter().enumerate() {
-        wire = patch.wire_node(
-            format!("{}.unit_axis{i}", node.name),
-            AxisOp::Add(at),
-            &[wire],
-        )?[0];
-    }
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    let wire = layout.wire_unit_axes(&mut patch, &node.name, wire)?;
     let fact = patch.outlet_fact(wire)?;
     if fact.datum_type != y.datum_type || fact.shape != y.shape {
         return Ok(None);
@@ -872,18 +877,194 @@ pub fn native_pointwise(
     Ok(Some(patch))
 }
 
+/// Fewest pixels per image for [`native_pointwise_f32`]: below, the einsum is a vector
+/// product (the heads' `Gemm`s, the RCA's pooled maps), which tract runs without packing.
+const MIN_POINTWISE_PIXELS: usize = 16;
+
+/// A float `EinSum` that is a 1×1 convolution of one map by a constant kernel, with the
+/// `Add` of a per-channel constant after it and a `Max` → `Min` clamp after that where
+/// each feeds only the next: one [`NativePointwiseF32`] (same sums, same order, so the
+/// same bits as tract's fused matmul).
+pub fn native_pointwise_f32(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(op) = node.op_as::<EinSum>() else {
+        return Ok(None);
+    };
+    if !pointwise_f32::kernel::accelerated()
+        || op.q_params.is_some()
+        || node.inputs.len() != 2
+        || op.axes.output_count() != 1
+    {
+        return Ok(None);
+    }
+    let x = model.outlet_fact(node.inputs[0])?;
+    let w = model.outlet_fact(node.inputs[1])?;
+    let y = model.outlet_fact(OutletId::new(node.id, 0))?;
+    let f32_dt = f32::datum_type();
+    if [x.datum_type, w.datum_type, y.datum_type] != [f32_dt; 3]
+        || x.is_exotic()
+        || x.konst.is_some()
+        || op.axes.rank(InOut::In(0)) != x.rank()
+        || op.axes.rank(InOut::In(1)) != 2
+    {
+        return Ok(None);
+    }
+    let Some(kernel) = &w.konst else {
+        return Ok(None);
+    };
+    let Some(layout) = pointwise_layout(op, x, y) else {
+        return Ok(None);
+    };
+    let (k, m) = (layout.k, layout.m);
+    let pixels = x
+        .shape
+        .iter()
+        .skip(layout.axis + 1)
+        .product::<TDim>()
+        .to_usize();
+    if !matches!(pixels, Ok(p) if p >= MIN_POINTWISE_PIXELS) || kernel.len() != m * k {
+        return Ok(None);
+    }
+    let kernel = kernel.try_as_plain_ram()?;
+    let kernel = kernel.as_slice::<f32>()?;
+    let weights: Vec<f32> = (0..m)
+        .flat_map(|o| {
+            (0..k).map(move |i| match layout.m_in_kernel {
+                0 => kernel[o * k + i],
+                _ => kernel[i * m + o],
+            })
+        })
+        .collect();
+    let m_out = layout.m_out;
+    let (mut last, mut bias, mut clamp) = (node, None, (None, None));
+    if let Some(add) = only_successor(model, last) {
+        if let Some(b) = channel_constant(model, add, OutletId::new(last.id, 0), m_out, m)? {
+            bias = Some(b);
+            last = add;
+        }
+    }
+    if let Some(max) = only_successor(model, last) {
+        if let Some((input, lo)) = clip_bound(model, max, false)? {
+            if input == OutletId::new(last.id, 0) {
+                clamp.0 = Some(lo);
+                last = max;
+                if let Some(min) = only_successor(model, last) {
+                    if let Some((input, hi)) = clip_bound(model, min, true)? {
+                        if input == OutletId::new(last.id, 0) {
+                            clamp.1 = Some(hi);
+                            last = min;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let Ok(conv) = PointwiseF32::new(m, k, weights, bias, clamp) else {
+        return Ok(None);
+    };
+    let op = NativePointwiseF32 {
+        axis: layout.axis,
+        conv: Arc::new(conv),
+    };
+    let mut patch = patch_once("native-pointwise-f32", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    let wire = layout.wire_unit_axes(&mut patch, &node.name, wire)?;
+    let want = model.outlet_fact(OutletId::new(last.id, 0))?;
+    let fact = patch.outlet_fact(wire)?;
+    if fact.datum_type != want.datum_type || fact.shape != want.shape {
+        return Ok(None);
+    }
+    patch.shunt_outside(model, OutletId::new(last.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// The `m` values of a float `Add` node's constant operand when `from` is its other
+/// operand and the constant varies along output axis `axis` only (a bias).
+fn channel_constant(
+    model: &TypedModel,
+    node: &TypedNode,
+    from: OutletId,
+    axis: usize,
+    m: usize,
+) -> TractResult<Option<Vec<f32>>> {
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    use tract_onnx::tract_core::ops::math::Add;
+    let Some(op) = node.op_as::<TypedBinOp>() else {
+        return Ok(None);
+    };
+    if !op.0.is::<Add>() || node.inputs.len() != 2 {
+        return Ok(None);
+    }
+    let other = match (node.inputs[0] == from, node.inputs[1] == from) {
+        (true, false) => node.inputs[1],
+        (false, true) => node.inputs[0],
+        _ => return Ok(None),
+    };
+    let (x, c) = (model.outlet_fact(from)?, model.outlet_fact(other)?);
+    let Some(c) = &c.konst else {
+        return Ok(None);
+    };
+    let out = model.outlet_fact(OutletId::new(node.id, 0))?;
+    if c.datum_type() != f32::datum_type()
+        || c.rank() > x.rank()
+        || c.len() != m
+        || out.shape != x.shape
+    {
+        return Ok(None);
+    }
+    // Right-aligned broadcast: the constant's axis `j` is output axis `j + skip`.
+    let skip = x.rank() - c.rank();
+    let along = c
+        .shape()
+        .iter()
+        .enumerate()
+        .all(|(j, &d)| if j + skip == axis { d == m } else { d == 1 });
+    if !along && m != 1 {
+        return Ok(None);
+    }
+    let v = c.try_as_plain_ram()?;
+    Ok(Some(v.as_slice::<f32>()?.to_vec()))
+}
+
 /// Where a quantized einsum's axes sit, when it is a 1×1 convolution of one map.
 struct PointwiseLayout {
     /// The channel axis of the map (and of the output, less the added unit axes).
     axis: usize,
     /// Output positions of unit axes the map does not have, in order.
     added: Vec<usize>,
+    /// Map positions of unit axes the output does not have (tract drops a unit batch
+    /// axis), in order.
+    dropped: Vec<usize>,
     /// Input channels.
     k: usize,
     /// Output channels.
     m: usize,
+    /// The output's channel axis.
+    m_out: usize,
     /// The kernel's output-channel axis (0: `[O, I]`, 1: `[I, O]`).
     m_in_kernel: usize,
+}
+
+impl PointwiseLayout {
+    /// From the op's output (the map's axes, channels replaced) to the einsum's: the
+    /// dropped unit axes removed, then the added ones inserted.
+    fn wire_unit_axes(
+        &self,
+        patch: &mut TypedModelPatch,
+        name: &str,
+        mut wire: OutletId,
+    ) -> TractResult<OutletId> {
+        for (i, &at) in self.dropped.iter().enumerate().rev() {
+            wire = patch.wire_node(format!("{name}.drop_axis{i}"), AxisOp::Rm(at), &[wire])?[0];
+        }
+        for (i, &at) in self.added.iter().enumerate() {
+            wire = patch.wire_node(format!("{name}.unit_axis{i}"), AxisOp::Add(at), &[wire])?[0];
+        }
+        Ok(wire)
+    }
 }
 
 /// The [`PointwiseLayout`] of `op` (map fact `x`, output fact `y`), or `None`.
@@ -893,7 +1074,7 @@ fn pointwise_layout(op: &EinSum, x: &TypedFact, y: &TypedFact) -> Option<Pointwi
     // output in their order, and unit axes of the output only (tract adds the batch axis
     // back after a batch-less map).
     let (mut k_axis, mut m_axis) = (None, None);
-    let (mut kept, mut added) = (Vec::new(), Vec::new());
+    let (mut kept, mut added, mut dropped) = (Vec::new(), Vec::new(), Vec::new());
     for axis in op.axes.iter_all_axes() {
         let (a, b, c) = (&axis.inputs[0], &axis.inputs[1], &axis.outputs[0]);
         match (a.as_slice(), b.as_slice(), c.as_slice()) {
@@ -901,6 +1082,7 @@ fn pointwise_layout(op: &EinSum, x: &TypedFact, y: &TypedFact) -> Option<Pointwi
             (&[], &[j], &[o]) if m_axis.is_none() => m_axis = Some((j, o)),
             (&[i], &[], &[o]) => kept.push((i, o)),
             (&[], &[], &[o]) if y.shape[o].is_one() => added.push(o),
+            (&[i], &[], &[]) if x.shape[i].is_one() => dropped.push(i),
             (&[], &[], &[]) => {}
             _ => return None,
         }
@@ -910,12 +1092,18 @@ fn pointwise_layout(op: &EinSum, x: &TypedFact, y: &TypedFact) -> Option<Pointwi
     };
     kept.push((axis, m_out));
     added.sort_unstable();
-    // Without the added unit axes, every axis of the map keeps its place.
+    dropped.sort_unstable();
+    // Without the dropped and the added unit axes, every axis of the map keeps its place.
     let in_place = kept.iter().all(|&(i, o)| {
-        let before = added.iter().filter(|&&a| a < o).count();
-        o - before == i
+        let gone = dropped.iter().filter(|&&d| d < i).count();
+        let new = added.iter().filter(|&&a| a < o).count();
+        i - gone == o - new
     });
-    if !in_place || kept.len() != x.rank() || k_in_kernel == m_in_kernel {
+    if !in_place
+        || kept.len() + dropped.len() != x.rank()
+        || dropped.contains(&axis)
+        || k_in_kernel == m_in_kernel
+    {
         return None;
     }
     let (Ok(k), Ok(m)) = (x.shape[axis].to_usize(), y.shape[m_out].to_usize()) else {
@@ -924,8 +1112,10 @@ fn pointwise_layout(op: &EinSum, x: &TypedFact, y: &TypedFact) -> Option<Pointwi
     Some(PointwiseLayout {
         axis,
         added,
+        dropped,
         k,
         m,
+        m_out,
         m_in_kernel,
     })
 }

@@ -45,6 +45,26 @@ pub struct BenchArgs {
     /// kernels buy.
     #[arg(long, conflicts_with = "stock_tract")]
     pub no_native_kernels: bool,
+    /// All rewrites but these (repeatable), to measure one kernel: `native-pointwise`,
+    /// `native-pointwise-f32`, `native-depthwise`, `native-quantize`, `native-lut`.
+    #[arg(long, value_name = "REWRITE", conflicts_with_all = ["stock_tract", "no_native_kernels"])]
+    pub without: Vec<String>,
+}
+
+/// [`Rewrites::ALL`] less the named rewrites.
+fn all_but(names: &[String]) -> Result<Rewrites, String> {
+    let mut r = Rewrites::ALL;
+    for name in names {
+        match name.as_str() {
+            "native-pointwise" => r.native_pointwise = false,
+            "native-pointwise-f32" => r.native_pointwise_f32 = false,
+            "native-depthwise" => r.native_depthwise = false,
+            "native-quantize" => r.native_quantize = false,
+            "native-lut" => r.native_lut = false,
+            other => return Err(format!("--without {other}: not a rewrite this flag knows")),
+        }
+    }
+    Ok(r)
 }
 
 fn pick(sorted: &[f64], q: f64) -> f64 {
@@ -58,13 +78,14 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
     } else if args.no_native_kernels {
         Rewrites {
             native_pointwise: false,
+            native_pointwise_f32: false,
             native_depthwise: false,
             native_quantize: false,
             native_lut: false,
             ..Rewrites::ALL
         }
     } else {
-        Rewrites::ALL
+        all_but(&args.without)?
     };
     ceusp_cli::fsio::check_model(&args.model)?;
     let enc = Encoder::load_with(

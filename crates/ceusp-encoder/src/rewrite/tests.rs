@@ -292,6 +292,49 @@ fn wire_depthwise_strided(
     m.wire_node("dwconv", conv, &[x, kernel, bias]).unwrap()[0]
 }
 
+/// A float MobileNet-style block on `x` (`f32 [1,4,h,w]`): 1×1 conv to 12 channels with
+/// bias, ReLU6, 1×1 conv back to 4 with bias, the residual `Add` of `x`.
+fn float_pointwise_block(h: usize, w: usize) -> TypedModel {
+    use tract_onnx::tract_core::ops::math::{add, min};
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, 4, h, w])).unwrap();
+    let pointwise = |m: &mut TypedModel, name: &str, x: OutletId, ci: usize, co: usize| {
+        let kernel = m
+            .add_const(format!("{name}.k"), random(&[co, ci, 1, 1], co as u64, 0.5))
+            .unwrap();
+        let bias = m
+            .add_const(format!("{name}.b"), random(&[co], ci as u64, 1.0))
+            .unwrap();
+        let conv = Conv {
+            pool_spec: PoolSpec {
+                data_format: DataFormat::NCHW,
+                kernel_shape: tvec![1, 1],
+                padding: PaddingSpec::Valid,
+                dilations: None,
+                strides: None,
+                input_channels: ci,
+                output_channels: co,
+            },
+            kernel_fmt: KernelFormat::OIHW,
+            group: 1,
+            q_params: None,
+        };
+        m.wire_node(name, conv, &[x, kernel, bias]).unwrap()[0]
+    };
+    let y = pointwise(&mut m, "expand", x, 4, 12);
+    let bound = |m: &mut TypedModel, name: &str, v: f32| {
+        m.add_const(name, Tensor::from_shape(&[1, 1, 1, 1], &[v]).unwrap())
+            .unwrap()
+    };
+    let (zero, six) = (bound(&mut m, "zero", 0.0), bound(&mut m, "six", 6.0));
+    let y = m.wire_node("act.max", max(), &[y, zero]).unwrap()[0];
+    let y = m.wire_node("act.min", min(), &[y, six]).unwrap()[0];
+    let y = pointwise(&mut m, "project", y, 12, 4);
+    let y = m.wire_node("residual", add(), &[y, x]).unwrap()[0];
+    m.select_output_outlets(&[y]).unwrap();
+    m
+}
+
 /// A max over `axis` of a float `shape` (the RCA branches' pools, as ONNX `ReduceMax`).
 fn max_over(shape: &[usize], axis: usize) -> TypedModel {
     let mut m = TypedModel::default();
@@ -430,6 +473,47 @@ fn native_pointwise_on_a_per_channel_quantized_pointwise_conv() {
     // the op does not reproduce, so the rule leaves it.
     let uniform = quantized_pointwise(4, 6);
     against_stock(&uniform, rule, |a| a.native_pointwise, 0, 8.0, 0.0);
+}
+
+/// Float 1×1 convs, their bias and ReLU6 fused: tract's fused matmul, to the bit; maps of
+/// fewer than 16 pixels stay tract's.
+#[test]
+fn native_pointwise_f32_on_a_float_block_is_tracts_to_the_bit() {
+    let fires = pointwise_f32::kernel::accelerated() as usize;
+    println!(
+        "float pointwise kernel: {}",
+        pointwise_f32::kernel::variant()
+    );
+    let rule = only(|r| r.native_pointwise_f32 = true);
+    for (h, w, n) in [(7, 9, 2), (1, 16, 2), (16, 17, 2), (3, 5, 0)] {
+        let model = float_pointwise_block(h, w);
+        let ours = against_stock(
+            &model,
+            rule,
+            |a| a.native_pointwise_f32,
+            fires * n,
+            8.0,
+            0.0,
+        );
+        assert_eq!(has::<NativePointwiseF32>(&ours), fires * n, "{ours}");
+    }
+    if fires == 1 {
+        let model = float_pointwise_block(7, 9);
+        let is_einsum = |n: &TypedNode| n.op_is::<EinSum>();
+        let patched = rule_alone(&model, &native_pointwise_f32, is_einsum, 8.0, 0.0);
+        // The first conv took its bias and both clamps; the second its bias only.
+        let ops: Vec<_> = patched
+            .nodes()
+            .iter()
+            .filter_map(|n| n.op_as::<NativePointwiseF32>())
+            .collect();
+        assert_eq!(ops.len(), 1);
+        assert_eq!((ops[0].conv.k, ops[0].conv.m), (4, 12));
+        assert!(
+            !patched.nodes().iter().any(|n| n.name == "act.min"),
+            "{patched}"
+        );
+    }
 }
 
 /// In an int8 graph the depthwise kernel rounds as tract does: the very same bits.
@@ -575,6 +659,7 @@ fn every_exact_rule_at_once_is_still_stock() {
         quantized_pointwise_per_channel(4, 6),
         depthwise(16, 6, 7, 7),
         max_over(&[1, 5, 6, 8], 1),
+        float_pointwise_block(7, 9),
     ] {
         let (stock, _) = optimized(&model, Rewrites::NONE);
         let (ours, applied) = optimized(&model, exact);
