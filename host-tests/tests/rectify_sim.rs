@@ -2,19 +2,22 @@
 //! heading), warped by `ceusp_edge::rectify` from its `pose.csv` row, must look like the
 //! nadir north-up frame of the same ground (normalised cross-correlation of the grey
 //! images), and much more so than the frame as shot. Buildings lean in the oblique view
-//! (flat-ground rectification cannot undo parallax), so the bound is well below 1.
+//! (flat-ground rectification cannot undo parallax), so the bound is well below 1; on
+//! the same world draped flat (`Relief::Flat`) the rectified frame must come much closer.
 
 use std::path::{Path, PathBuf};
 
 use ceusp_cli::eval::Split;
 use ceusp_encoder::preprocess::{self, RectifyOptions};
 use ceusp_sim::dataset::PoseTable;
+use ceusp_sim::render::Relief;
 use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 
 /// The same locations rendered twice: nadir north-up (no tilt, no yaw) and oblique.
-fn twin(name: &str, oblique: bool) -> PathBuf {
+fn twin(name: &str, oblique: bool, relief: Relief) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
     let mut spec = DatasetSpec::preset(Preset::Default, 23);
+    spec.relief = relief;
     spec.train = 2;
     spec.test = 12;
     spec.drone_px = 256;
@@ -60,10 +63,15 @@ fn pixels(path: &Path) -> Vec<u8> {
     preprocess::load(path).unwrap().to_rgb8().into_raw()
 }
 
-#[test]
-fn rectified_oblique_frames_match_the_nadir_frames_of_the_same_ground() {
-    let nadir = Split::denseuav(&twin("rectify-nadir", false)).unwrap();
-    let oblique_dir = twin("rectify-oblique", true);
+/// Mean NCC of rectified oblique frames with the nadir frames of the same ground, of the
+/// frames as shot, and of rectified frames with the nadir frames of other places.
+fn correlations(relief: Relief) -> (f64, f64, f64) {
+    let tag = match relief {
+        Relief::Scene => "",
+        Relief::Flat => "-flat",
+    };
+    let nadir = Split::denseuav(&twin(&format!("rectify-nadir{tag}"), false, relief)).unwrap();
+    let oblique_dir = twin(&format!("rectify-oblique{tag}"), true, relief);
     let oblique = Split::denseuav(&oblique_dir).unwrap();
     let poses = PoseTable::read(&oblique_dir.join("pose.csv")).unwrap();
     assert_eq!(nadir.queries.len(), oblique.queries.len());
@@ -96,11 +104,17 @@ fn rectified_oblique_frames_match_the_nadir_frames_of_the_same_ground() {
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (r, s, o) = (mean(&rectified), mean(&as_shot), mean(&other));
     println!(
-        "{} frames: NCC with the nadir frame of the same ground: rectified {r:.3} (min {:.3}), \
-         as shot {s:.3}; rectified vs another place {o:.3}",
+        "{relief:?}: {} frames: NCC with the nadir frame of the same ground: rectified {r:.3} \
+         (min {:.3}), as shot {s:.3}; rectified vs another place {o:.3}",
         rectified.len(),
         rectified.iter().copied().fold(1.0, f64::min)
     );
+    (r, s, o)
+}
+
+#[test]
+fn rectified_oblique_frames_match_the_nadir_frames_of_the_same_ground() {
+    let (r, s, o) = correlations(Relief::Scene);
     // Measured: rectified 0.563 (min 0.210), as shot 0.020, another place 0.072 (36 frames).
     assert!(
         r > 0.45,
@@ -114,4 +128,15 @@ fn rectified_oblique_frames_match_the_nadir_frames_of_the_same_ground() {
         r > o + 0.3,
         "and match its own ground, not any: {r:.3} vs {o:.3}"
     );
+}
+
+#[test]
+fn on_flat_ground_rectification_leaves_only_resolution_and_haze() {
+    let (flat, _, other) = correlations(Relief::Flat);
+    let (relief, _, _) = correlations(Relief::Scene);
+    assert!(
+        flat > 0.8 && flat > relief + 0.15,
+        "without relief the rectified frame should nearly be the nadir one: {flat:.3} (relief {relief:.3})"
+    );
+    assert!(flat > other + 0.5, "{flat:.3} vs another place {other:.3}");
 }

@@ -309,7 +309,13 @@ pub fn render_flight(
             let mut params = SensorParams::draw(&mut r);
             params.motion_px = params.motion_px.max(1.0); // the drone is moving
             let cam = f.camera(dataset);
-            let img = render_camera(&cache, &cam, &params, &[0xf6, f.index as u64]);
+            let img = render_camera(
+                &cache,
+                &cam,
+                &params,
+                &[0xf6, f.index as u64],
+                dataset.relief,
+            );
             write_jpeg(
                 &dir.join(format!("{:06}.JPG", f.index)),
                 &img,

@@ -113,6 +113,11 @@ pub struct SimArgs {
     /// Drone yaw uniform in 0–360° instead of the track / north-up heading.
     #[arg(long)]
     pub any_heading: bool,
+    /// Drone frames of the orthophoto draped on flat ground (no relief displacement, no
+    /// façades; satellite tiles unchanged): an ablation of what relief costs rectified
+    /// oblique frames.
+    #[arg(long)]
+    pub flat_ground: bool,
     /// Another mode.
     #[command(subcommand)]
     pub mode: Option<SimMode>,
@@ -199,6 +204,9 @@ pub fn run(args: SimArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     spec.oblique_deg = args.oblique;
     spec.any_heading = args.any_heading;
+    if args.flat_ground {
+        spec.relief = ceusp_sim::render::Relief::Flat;
+    }
     spec.validate()?;
     eprintln!(
         "world {:.0} m × {:.0} m at {:.2} m/px, seed {}, style {} ({}), {} train + {} test \
@@ -214,6 +222,10 @@ pub fn run(args: SimArgs) -> Result<(), Box<dyn std::error::Error>> {
         match spec.oblique_deg {
             Some((lo, hi)) => format!(", oblique {lo}–{hi}° (pose.csv)"),
             None => String::new(),
+        } + if args.flat_ground {
+            ", flat ground"
+        } else {
+            ""
         },
         out.display()
     );

@@ -4,7 +4,7 @@
 
 use crate::appearance::Style;
 use crate::camera::Pinhole;
-use crate::render::OrthoSpec;
+use crate::render::{OrthoSpec, Relief};
 use crate::world::WorldConfig;
 use crate::SimError;
 use ceusp_edge::geo::{GeoPoint, LocalFrame, LocalPoint};
@@ -62,6 +62,9 @@ pub struct DatasetSpec {
     pub oblique_deg: Option<(f64, f64)>,
     /// Yaw uniform in 0–360° instead of the track / north-up heading rule.
     pub any_heading: bool,
+    /// What drone frames see ([`Relief::Flat`]: the orthophoto on flat ground, an
+    /// ablation). Satellite tiles are the same either way.
+    pub relief: Relief,
 }
 
 /// Hangzhou, near DenseUAV's campuses.
@@ -92,6 +95,7 @@ impl DatasetSpec {
             style: 0,
             oblique_deg: None,
             any_heading: false,
+            relief: Relief::Scene,
         };
         match p {
             Preset::Default => default,

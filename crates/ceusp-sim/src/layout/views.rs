@@ -7,7 +7,9 @@ use std::collections::BTreeSet;
 use super::{drone_cameras, DatasetSpec, Location};
 use crate::appearance::Vintage;
 use crate::camera::{Camera, Pinhole, Pose};
-use crate::render::{self, drone_rect, satellite_rect, view_rect, FarField, TileCache, TileKey};
+use crate::render::{
+    self, drone_rect, satellite_rect, view_rect, FarField, Relief, TileCache, TileKey,
+};
 use crate::rng::Rng;
 use crate::sensor::{self, SensorParams};
 
@@ -48,7 +50,13 @@ pub fn render_drone(
     sensor: &SensorParams,
     noise_key: &[u64],
 ) -> Vec<u8> {
-    render_camera(cache, &Camera::new(pinhole, pose), sensor, noise_key)
+    render_camera(
+        cache,
+        &Camera::new(pinhole, pose),
+        sensor,
+        noise_key,
+        Relief::Scene,
+    )
 }
 
 /// Renders a drone frame from a camera (tiles must be resident) and develops it. Gimbal
@@ -58,10 +66,12 @@ pub fn render_camera(
     cam: &Camera,
     sensor: &SensorParams,
     noise_key: &[u64],
+    relief: Relief,
 ) -> Vec<u8> {
     let scene = cache.scene(Vintage::Drone);
     let far = cam.gimbal.map(|_| FarField::for_altitude(cam.pose.alt));
-    let raw = render::drone_view_with(&scene, &cache.mosaic(Vintage::Drone), cam, far.as_ref());
+    let mosaic = cache.mosaic(Vintage::Drone);
+    let raw = render::drone_view_with(&scene, &mosaic, cam, far.as_ref(), relief);
     let mut rng = Rng::keyed(cache.scene(Vintage::Drone).world.config.seed, noise_key);
     sensor::develop(
         raw,
@@ -97,6 +107,7 @@ pub fn render_location(
             &cams[h],
             &params,
             &[0x4015e, loc.index as u64, h as u64],
+            spec.relief,
         );
         (img, cams[h], params)
     });

@@ -2,7 +2,7 @@
 //! a top surface and the shaded facade where it meets a wall; oblique views end in a
 //! far field of haze ([`FarField`]). Also the world rectangles a view samples.
 
-use super::{Hit, Mosaic, Rect, Scene};
+use super::{Hit, Mosaic, Rect, Relief, Scene};
 use crate::appearance;
 use crate::camera::Camera;
 
@@ -80,18 +80,24 @@ pub fn view_rect(cam: &Camera, far: &FarField, world_size_m: f64) -> Rect {
 
 /// Renders a drone view (display values 0–255 as `f32`, before the sensor model).
 pub fn drone_view(scene: &Scene<'_>, ortho: &Mosaic<'_>, cam: &Camera) -> Vec<[f32; 3]> {
-    drone_view_with(scene, ortho, cam, None)
+    drone_view_with(scene, ortho, cam, None, Relief::Scene)
 }
 
-/// [`drone_view`], with a far-field rule for oblique views (`None`: the nadir renderer).
+/// [`drone_view`], with a far-field rule for oblique views (`None`: the nadir renderer)
+/// and a choice of what the rays meet.
 pub fn drone_view_with(
     scene: &Scene<'_>,
     ortho: &Mosaic<'_>,
     cam: &Camera,
     far: Option<&FarField>,
+    relief: Relief,
 ) -> Vec<[f32; 3]> {
+    let cast = |o: [f64; 3], d: [f64; 3], t_max: f64| match relief {
+        Relief::Scene => scene.cast_within(o, d, t_max),
+        Relief::Flat => ground_hit(o, d, t_max),
+    };
     let Some(far) = far else {
-        return nadir_view(scene, ortho, cam);
+        return nadir_view(scene, ortho, cam, relief);
     };
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let o = cam.centre();
@@ -108,7 +114,7 @@ pub fn drone_view_with(
             } else {
                 f64::INFINITY
             };
-            let hit = scene.cast_within(o, d, t_max);
+            let hit = cast(o, d, t_max);
             let (c, p) = match hit {
                 Some(Hit::Top(p)) => (ortho.sample_world(p[0], p[1]), p),
                 Some(Hit::Facade { p, index, face }) => {
@@ -131,14 +137,36 @@ pub fn drone_view_with(
     out
 }
 
-fn nadir_view(scene: &Scene<'_>, ortho: &Mosaic<'_>, cam: &Camera) -> Vec<[f32; 3]> {
+/// Where a ray meets the ground plane, if it comes down before ray parameter `t_max`.
+fn ground_hit(o: [f64; 3], d: [f64; 3], t_max: f64) -> Option<Hit> {
+    if d[2] >= -1e-12 {
+        return None;
+    }
+    let t = o[2] / -d[2];
+    (t <= t_max).then(|| Hit::Top([o[0] + d[0] * t, o[1] + d[1] * t, 0.0]))
+}
+
+fn nadir_view(
+    scene: &Scene<'_>,
+    ortho: &Mosaic<'_>,
+    cam: &Camera,
+    relief: Relief,
+) -> Vec<[f32; 3]> {
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let o = cam.centre();
     let mut out = Vec::with_capacity((w * h) as usize);
     for j in 0..h {
         for i in 0..w {
             let d = cam.ray(i as f64 + 0.5, j as f64 + 0.5);
-            let c = match scene.cast(o, d) {
+            let hit = match relief {
+                Relief::Scene => scene.cast(o, d),
+                Relief::Flat => ground_hit(o, d, f64::INFINITY).unwrap_or(Hit::Top([
+                    o[0] + d[0] * 1e4,
+                    o[1] + d[1] * 1e4,
+                    0.0,
+                ])),
+            };
+            let c = match hit {
                 Hit::Top(p) => ortho.sample_world(p[0], p[1]),
                 Hit::Facade { p, index, face } => {
                     scene.facade_colour(index, face, p).map(|v| v * 255.0)

@@ -65,5 +65,16 @@ pub struct Scene<'a> {
     pub epoch: &'a Epoch,
 }
 
+/// What a drone frame's rays meet.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Relief {
+    /// Roofs, crowns and façades where they stand.
+    #[default]
+    Scene,
+    /// The orthophoto draped on flat ground: no relief displacement, no façades. An
+    /// ablation: what a flat-ground rectification of oblique frames could recover at best.
+    Flat,
+}
+
 /// A world-space rectangle `(min_x, min_y, max_x, max_y)`, metres.
 pub type Rect = (f64, f64, f64, f64);
