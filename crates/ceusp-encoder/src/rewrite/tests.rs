@@ -170,7 +170,6 @@ fn quantized_pointwise_per_channel(h: usize, w: usize) -> TypedModel {
 /// conv to 8 channels, dequantizer, ReLU6, float depthwise 3×3, ReLU6, quantizer
 /// (`f32 [1,3,6,7] → i8 [1,8,6,7]`).
 fn int8_block() -> TypedModel {
-    use tract_onnx::tract_core::ops::math::min;
     use tract_onnx::tract_core::ops::quant::DequantizeLinearF32;
     let mut m = TypedModel::default();
     let x = m.add_source("x", f32::fact([1, 3, 6, 7])).unwrap();
@@ -179,26 +178,50 @@ fn int8_block() -> TypedModel {
     let y = m
         .wire_node("dequantize", DequantizeLinearF32::new(0.03, 2), &[y])
         .unwrap()[0];
-    let bound = |m: &mut TypedModel, name: &str, v: f32| {
-        m.add_const(name, Tensor::from_shape(&[1, 1, 1, 1], &[v]).unwrap())
-            .unwrap()
-    };
-    let (zero, six) = (bound(&mut m, "zero", 0.0), bound(&mut m, "six", 6.0));
-    let relu6 = |m: &mut TypedModel, name: &str, y: OutletId| {
-        let y = m
-            .wire_node(format!("{name}.max"), max(), &[y, zero])
-            .unwrap()[0];
-        m.wire_node(format!("{name}.min"), min(), &[y, six])
-            .unwrap()[0]
-    };
-    let y = relu6(&mut m, "act1", y);
+    let y = wire_relu6(&mut m, "act1", y);
     let y = wire_depthwise(&mut m, y, 8, 3);
-    let y = relu6(&mut m, "act2", y);
+    let y = wire_relu6(&mut m, "act2", y);
     let y = m
         .wire_node("requantize", quantize_linear_i8(40.0, -7), &[y])
         .unwrap();
     m.select_output_outlets(&y).unwrap();
     m
+}
+
+/// ReLU6 as tract declutters ONNX `Clip(0, 6)`: `Max` with 0, then `Min` with 6.
+fn wire_relu6(m: &mut TypedModel, name: &str, y: OutletId) -> OutletId {
+    use tract_onnx::tract_core::ops::math::min;
+    let bound = |m: &mut TypedModel, what: &str, v: f32| {
+        m.add_const(
+            format!("{name}.{what}"),
+            Tensor::from_shape(&[1, 1, 1, 1], &[v]).unwrap(),
+        )
+        .unwrap()
+    };
+    let (zero, six) = (bound(m, "zero", 0.0), bound(m, "six", 6.0));
+    let y = m
+        .wire_node(format!("{name}.max"), max(), &[y, zero])
+        .unwrap()[0];
+    m.wire_node(format!("{name}.min"), min(), &[y, six])
+        .unwrap()[0]
+}
+
+/// A 1×1 convolution of `ci` to `co` channels (quantized with `q_params`).
+fn pointwise_conv(ci: usize, co: usize, q_params: Option<DatumType>) -> Conv {
+    Conv {
+        pool_spec: PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: tvec![1, 1],
+            padding: PaddingSpec::Valid,
+            dilations: None,
+            strides: None,
+            input_channels: ci,
+            output_channels: co,
+        },
+        kernel_fmt: KernelFormat::OIHW,
+        group: 1,
+        q_params,
+    }
 }
 
 /// Quantizer and quantized 1×1 conv from `x` (`f32 [1,3,h,w]`) to `co` channels, weight
@@ -233,20 +256,7 @@ fn wire_quantized_pointwise(
     ] {
         wires.push(m.add_const(name, t).unwrap());
     }
-    let conv = Conv {
-        pool_spec: PoolSpec {
-            data_format: DataFormat::NCHW,
-            kernel_shape: tvec![1, 1],
-            padding: PaddingSpec::Valid,
-            dilations: None,
-            strides: None,
-            input_channels: ci,
-            output_channels: co,
-        },
-        kernel_fmt: KernelFormat::OIHW,
-        group: 1,
-        q_params: Some(i8::datum_type()),
-    };
+    let conv = pointwise_conv(ci, co, Some(i8::datum_type()));
     m.wire_node("conv", conv, &wires).unwrap()[0]
 }
 
@@ -295,7 +305,7 @@ fn wire_depthwise_strided(
 /// A float MobileNet-style block on `x` (`f32 [1,4,h,w]`): 1×1 conv to 12 channels with
 /// bias, ReLU6, 1×1 conv back to 4 with bias, the residual `Add` of `x`.
 fn float_pointwise_block(h: usize, w: usize) -> TypedModel {
-    use tract_onnx::tract_core::ops::math::{add, min};
+    use tract_onnx::tract_core::ops::math::add;
     let mut m = TypedModel::default();
     let x = m.add_source("x", f32::fact([1, 4, h, w])).unwrap();
     let pointwise = |m: &mut TypedModel, name: &str, x: OutletId, ci: usize, co: usize| {
@@ -305,30 +315,11 @@ fn float_pointwise_block(h: usize, w: usize) -> TypedModel {
         let bias = m
             .add_const(format!("{name}.b"), random(&[co], ci as u64, 1.0))
             .unwrap();
-        let conv = Conv {
-            pool_spec: PoolSpec {
-                data_format: DataFormat::NCHW,
-                kernel_shape: tvec![1, 1],
-                padding: PaddingSpec::Valid,
-                dilations: None,
-                strides: None,
-                input_channels: ci,
-                output_channels: co,
-            },
-            kernel_fmt: KernelFormat::OIHW,
-            group: 1,
-            q_params: None,
-        };
-        m.wire_node(name, conv, &[x, kernel, bias]).unwrap()[0]
+        m.wire_node(name, pointwise_conv(ci, co, None), &[x, kernel, bias])
+            .unwrap()[0]
     };
     let y = pointwise(&mut m, "expand", x, 4, 12);
-    let bound = |m: &mut TypedModel, name: &str, v: f32| {
-        m.add_const(name, Tensor::from_shape(&[1, 1, 1, 1], &[v]).unwrap())
-            .unwrap()
-    };
-    let (zero, six) = (bound(&mut m, "zero", 0.0), bound(&mut m, "six", 6.0));
-    let y = m.wire_node("act.max", max(), &[y, zero]).unwrap()[0];
-    let y = m.wire_node("act.min", min(), &[y, six]).unwrap()[0];
+    let y = wire_relu6(&mut m, "act", y);
     let y = pointwise(&mut m, "project", y, 12, 4);
     let y = m.wire_node("residual", add(), &[y, x]).unwrap()[0];
     m.select_output_outlets(&[y]).unwrap();
