@@ -26,7 +26,6 @@ pub mod depthwise;
 mod lanes;
 pub mod lut;
 pub mod pointwise;
-pub mod pointwise_f32;
 pub mod preprocess;
 // Calls its AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
 #[allow(unsafe_code)]

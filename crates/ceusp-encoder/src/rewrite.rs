@@ -37,8 +37,7 @@ use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
 use super::depthwise::{Geometry, Int8Input, Int8Output, NativeDepthwise};
 use super::lut::NativeLut;
-use super::pointwise::{self, NativePointwiseI8, Pointwise};
-use super::pointwise_f32::{self, NativePointwiseF32, PointwiseF32};
+use super::pointwise::{self, NativePointwiseF32, NativePointwiseI8, Pointwise, PointwiseF32};
 use super::quantize::NativeQuantizeI8;
 
 /// Which rewrites run. [`crate::Encoder::load`] uses [`Rewrites::ALL`];
@@ -892,7 +891,7 @@ pub fn native_pointwise_f32(
     let Some(op) = node.op_as::<EinSum>() else {
         return Ok(None);
     };
-    if !pointwise_f32::kernel::accelerated()
+    if !pointwise::kernel_f32::accelerated()
         || op.q_params.is_some()
         || node.inputs.len() != 2
         || op.axes.output_count() != 1

@@ -470,10 +470,10 @@ fn native_pointwise_on_a_per_channel_quantized_pointwise_conv() {
 /// fewer than 16 pixels stay tract's.
 #[test]
 fn native_pointwise_f32_on_a_float_block_is_tracts_to_the_bit() {
-    let fires = pointwise_f32::kernel::accelerated() as usize;
+    let fires = pointwise::kernel_f32::accelerated() as usize;
     println!(
         "float pointwise kernel: {}",
-        pointwise_f32::kernel::variant()
+        pointwise::kernel_f32::variant()
     );
     let rule = only(|r| r.native_pointwise_f32 = true);
     for (h, w, n) in [(7, 9, 2), (1, 16, 2), (16, 17, 2), (3, 5, 0)] {

@@ -47,14 +47,7 @@ pub struct PointwiseF32 {
     packed256: Vec<f32>,
 }
 
-/// The slices or parameters given to [`PointwiseF32`] do not fit its shape.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct SizeMismatch {
-    /// (expected, given) input elements.
-    pub input: (usize, usize),
-    /// (expected, given) output elements.
-    pub output: (usize, usize),
-}
+use super::kernel::SizeMismatch;
 
 fn pack(m: usize, k: usize, weights: &[f32], rows: usize) -> Vec<f32> {
     let tiles = m.div_ceil(rows);
