@@ -14,11 +14,10 @@ use ceusp_encoder::{kernel_isa, Encoder, InputContract};
 use sha2::{Digest, Sha256};
 
 /// (kernel ISA, model, case, SHA-256 of the descriptor's little-endian f32 bits).
-/// Recorded for the three-style bundled model: on a Zen 5 EPYC (AVX-512 VNNI), and the
-/// int8 model's on the AVX2-only EPYC. The int8 descriptors are stock tract's bit for bit
-/// (our int8 kernels compute tract's integers and roundings), so the AVX2 values held
-/// when the native int8 kernels came in; the f32 model's AVX2 values went when its
-/// stride-2 depthwise convs moved to our fused kernel (an AVX2 host prints them to record).
+/// Recorded for the three-style bundled model on a Zen 5 EPYC (AVX-512 VNNI): the f32
+/// model's, and the int8 model's as re-quantized with percentile calibration. An AVX2
+/// host prints its values to record (the f32 model's went when its stride-2 depthwise
+/// convs moved to our fused kernel, the int8 model's with the re-quantized file).
 const RECORDED: &[(&str, &str, &str, &str)] = &[
     (
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
@@ -42,37 +41,19 @@ const RECORDED: &[(&str, &str, &str, &str)] = &[
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "int8",
         "drone_H80",
-        "5bcebd07649f0d1ac8537d4ffd07ea09f91c61aef0d767ccf2b35ae1beb467a7",
+        "be50d89dd63d90c48521696df80152027bd20c3863f862f7d8832ead4c47d06b",
     ),
     (
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "int8",
         "sat_H80",
-        "b52b72a498dafcdb8162d204560b3aaab95588332c403c76e3aca4c8b9520405",
+        "1d60bf7d03b91118cd2902b34e55985d97d7fe81eecb137234077c467f045149",
     ),
     (
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "int8",
         "drone_H80_posed",
-        "db60d24b3a192dd4b43bd477808c7874b384e536262e0fc36b98fad5ee9a5c8d",
-    ),
-    (
-        "x86_64,avx,avx2,fma,f16c",
-        "int8",
-        "drone_H80",
-        "82b3574f478349e221214e3b4b05f6754409c68f5c408501ee833b23ae682364",
-    ),
-    (
-        "x86_64,avx,avx2,fma,f16c",
-        "int8",
-        "sat_H80",
-        "caa7ef808fa3e8194f7df45a8350e6787dfa6a7a4dc45f8752ffde9300c402e1",
-    ),
-    (
-        "x86_64,avx,avx2,fma,f16c",
-        "int8",
-        "drone_H80_posed",
-        "482696fb7c546e07a71f81fe643deda5d1cbfc59cd6867bf2784e4339e1191e3",
+        "3596d26104850bcfe21bdbe07042829de6ae2c060a898af69331d25cd8d5aa9b",
     ),
 ];
 

@@ -42,11 +42,18 @@ STANDARD_DOMAINS = {"", "ai.onnx"}
 # activations; the first six pointwise convs (few channels at 112²/56²) stay float.
 # Measured on the bundled model, centred cosine to f32 over 96 held-out-style images:
 # the convnext recipe 0.950 (min 0.901), per-channel 0.975, per-channel + asymmetric
-# 0.981, and with the first six float 0.994 (min 0.989).
+# 0.981, and with the first six float 0.994 (min 0.989). Activation ranges: min/max of
+# the calibration images moved int8 R@1 by -2.2 to +1.3 points with the draw of those
+# images (seeds 0-2, choosing splits style3_select / style3_obl_select), the 99.999th
+# percentile by -0.2 to +0.7 (models/README.md, "int8"); entropy wrote the very file
+# min/max did. ConvNeXt keeps min/max (not re-measured).
 RECIPES: dict[str, dict] = {
-    "convnext": {"per_channel": False, "activation_symmetric": True, "float_first": 0},
-    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 6},
+    "convnext": {"per_channel": False, "activation_symmetric": True, "float_first": 0, "calibrate": "minmax"},
+    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 6, "calibrate": "percentile"},
 }
+
+# How activation ranges are read off the calibration images (onnxruntime's calibrators).
+CALIBRATORS = ("minmax", "percentile", "entropy")
 
 
 def recipe_for(model: onnx.ModelProto) -> str:
@@ -88,9 +95,13 @@ class ImageReader:
         self.position = 0
 
 
-def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray, recipe: str | None = None) -> Path:
-    """Quantize ``f32_path`` with uint8 (N, S, S, 3) calibration images; return ``out``."""
-    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+def quantize(
+    f32_path: str | Path, out: str | Path, calibration: np.ndarray, recipe: str | None = None, calibrate: str | None = None
+) -> Path:
+    """Quantize ``f32_path`` with uint8 (N, S, S, 3) calibration images; return ``out``.
+
+    ``calibrate`` overrides the recipe's calibrator (one of ``CALIBRATORS``)."""
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     out = Path(out)
@@ -100,6 +111,9 @@ def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray, rec
         quant_pre_process(str(f32_path), str(prepared), skip_symbolic_shape=False)
         model = onnx.load(str(prepared))
         settings = RECIPES[recipe or recipe_for(model)]
+        method = calibrate or settings["calibrate"]
+        if method not in CALIBRATORS:
+            raise ValueError(f"unknown calibrator {method!r}: expected one of {CALIBRATORS}")
         nodes = pointwise_nodes(model)[settings["float_first"]:]
         quantize_static(
             str(prepared),
@@ -111,6 +125,11 @@ def quantize(f32_path: str | Path, out: str | Path, calibration: np.ndarray, rec
             per_channel=settings["per_channel"],
             op_types_to_quantize=["Conv", "MatMul"],
             nodes_to_quantize=nodes,
+            calibrate_method={
+                "minmax": CalibrationMethod.MinMax,
+                "percentile": CalibrationMethod.Percentile,
+                "entropy": CalibrationMethod.Entropy,
+            }[method],
             extra_options={"ActivationSymmetric": settings["activation_symmetric"], "WeightSymmetric": True},
         )
     foreign = sorted({n.domain + "." + n.op_type for n in onnx.load(str(out)).graph.node if n.domain not in STANDARD_DOMAINS})
@@ -170,17 +189,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--report", type=Path, help="write the comparison JSON here")
     parser.add_argument("--recipe", choices=sorted(RECIPES), help="default: from the graph (recipe_for)")
+    parser.add_argument("--calibrate", choices=CALIBRATORS, help="activation-range calibrator (default: the recipe's)")
     args = parser.parse_args(argv)
     proto = onnx.load(str(args.onnx))
     size = int(proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
     recipe = args.recipe or recipe_for(proto)
-    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe)
+    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe, args.calibrate)
     dataset = load_dataset(args.data[0])
     rng = np.random.default_rng(args.seed + 1)
     pool = [p for p, _ in dataset.query] + [p for p, _ in dataset.gallery]  # held out from calibration
     held_out = [pool[i] for i in rng.permutation(len(pool))[: args.compare]]
     report = {
-        "recipe": {"name": recipe, **RECIPES[recipe]},
+        "recipe": {"name": recipe, **RECIPES[recipe], **({"calibrate": args.calibrate} if args.calibrate else {})},
         "quantized_ops": quantized_node_count(args.out),
         "calibration_images": args.calibration,
         "centred_cosine": compare(args.onnx, args.out, ImageCache(held_out, size, progress=False).array),

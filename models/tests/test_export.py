@@ -63,6 +63,26 @@ def test_int8_loads_and_runs(tiny_dataset, run, f32, images) -> None:
     assert int8.stat().st_size < 0.6 * f32.stat().st_size
 
 
+def test_percentile_calibration_narrows_the_ranges(tiny_dataset, run, f32) -> None:
+    from onnx import numpy_helper
+
+    images = calibration_images(tiny_dataset, 64, 16)
+
+    def activation_scales(path):
+        model = onnx.load(str(path))
+        inits = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+        return {n.input[1]: float(inits[n.input[1]]) for n in model.graph.node if n.op_type == "QuantizeLinear"}
+
+    wide = activation_scales(quantize(f32, run / "minmax.onnx", images, calibrate="minmax"))
+    narrow = activation_scales(quantize(f32, run / "percentile.onnx", images, calibrate="percentile"))
+    assert wide.keys() == narrow.keys() and wide
+    # The 99.999th percentile lies inside [min, max]: no scale grows, and some shrink.
+    assert all(narrow[k] <= wide[k] * (1 + 1e-6) for k in wide)
+    assert any(narrow[k] < wide[k] * 0.999 for k in wide)
+    with pytest.raises(ValueError, match="calibrator"):
+        quantize(f32, run / "bad.onnx", images, calibrate="median")
+
+
 def test_evaluate_cli_and_card(tiny_dataset, run, f32, tmp_path) -> None:
     metrics = evaluate.main(["--data", str(tiny_dataset), "--onnx", str(f32), "--out", str(tmp_path / "m.json")])
     assert metrics["queries"] == 12 and metrics["gallery"] == 72
