@@ -199,8 +199,8 @@ fn nhwc_rounded(
         (Isa::Avx2Fma, true) => unsafe { image_avx2(g, s, out) },
         #[cfg(target_arch = "x86_64")]
         (Isa::Avx2Fma, false) => unsafe { image_avx2_unfused(g, s, out) },
-        (Isa::Baseline, true) => image::<{ cfg!(target_arch = "aarch64") }>(g, s, out),
-        (Isa::Baseline, false) => image::<false>(g, s, out),
+        (Isa::Baseline, true) => image::<{ cfg!(target_arch = "aarch64") }, false>(g, s, out),
+        (Isa::Baseline, false) => image::<false, false>(g, s, out),
     }
     Ok(())
 }
@@ -253,25 +253,25 @@ struct Slices<'a> {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 fn image_avx512(g: &Geometry, s: Slices, out: &mut [f32]) {
-    image::<true>(g, s, out)
+    image::<true, true>(g, s, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn image_avx2(g: &Geometry, s: Slices, out: &mut [f32]) {
-    image::<true>(g, s, out)
+    image::<true, false>(g, s, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 fn image_avx512_unfused(g: &Geometry, s: Slices, out: &mut [f32]) {
-    image::<false>(g, s, out)
+    image::<false, true>(g, s, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn image_avx2_unfused(g: &Geometry, s: Slices, out: &mut [f32]) {
-    image::<false>(g, s, out)
+    image::<false, false>(g, s, out)
 }
 
 /// A build of the kernel over checked slices: geometry, input, weights, bias, output.
@@ -300,7 +300,7 @@ fn variants() -> Vec<(&'static str, bool, Image)> {
     let baseline = if FUSED { "neon+fma" } else { "baseline" };
     #[allow(unused_mut)]
     let mut v: Vec<(&'static str, bool, Image)> = vec![(baseline, FUSED, |g, x, w, b, out| {
-        image::<FUSED>(g, sized(g, x, w, b, out), out)
+        image::<FUSED, false>(g, sized(g, x, w, b, out), out)
     })];
     #[cfg(target_arch = "x86_64")]
     {
@@ -333,7 +333,7 @@ fn unfused_variants() -> Vec<(&'static str, bool, Image)> {
     let mut v: Vec<(&'static str, bool, Image)> =
         vec![("baseline unfused", false, |g, x, w, b, out| {
             assert_eq!(Some(out.len()), g.output_len());
-            image::<false>(g, sized(g, x, w, b), out)
+            image::<false, false>(g, sized(g, x, w, b), out)
         })];
     #[cfg(target_arch = "x86_64")]
     {
@@ -358,10 +358,12 @@ fn unfused_variants() -> Vec<(&'static str, bool, Image)> {
 /// Pixels per block on an interior row: each weight vector is loaded once for four.
 const PIXELS: usize = 4;
 
-/// The whole image; `FMA` selects fused multiply-adds (only where they are instructions).
-/// Inlined into each target-feature variant, so each compiles for its own vector width.
+/// The whole image; `FMA` selects fused multiply-adds (only where they are instructions),
+/// `WIDE` channel blocks of up to 64 lanes (AVX-512's 32 registers hold their
+/// accumulators). Inlined into each target-feature variant, so each compiles for its own
+/// vector width.
 #[inline(always)]
-fn image<const FMA: bool>(g: &Geometry, s: Slices, out: &mut [f32]) {
+fn image<const FMA: bool, const WIDE: bool>(g: &Geometry, s: Slices, out: &mut [f32]) {
     // Outputs whose horizontal taps all fall inside the image: `ox·stride ≥ pad_left` and
     // `ox·stride − pad_left + kw ≤ w`.
     let sx = g.stride_w;
@@ -373,22 +375,25 @@ fn image<const FMA: bool>(g: &Geometry, s: Slices, out: &mut [f32]) {
             // SAFETY (both calls): `nhwc` sized the slices for `g`; `dy` and `dx` come
             // from `Geometry::taps`, or are the full kernel for pixels all interior.
             if interior.contains(&ox) && interior.contains(&(ox + PIXELS - 1)) {
-                unsafe { channels::<FMA, PIXELS>(g, s, out, oy, ox, dy, (0, g.kw)) };
+                unsafe { channels::<FMA, WIDE, PIXELS>(g, s, out, oy, ox, dy, (0, g.kw)) };
                 ox += PIXELS;
             } else {
                 let dx = Geometry::taps(ox * sx, g.pad_left, g.kw, g.w);
-                unsafe { channels::<FMA, 1>(g, s, out, oy, ox, dy, dx) };
+                unsafe { channels::<FMA, WIDE, 1>(g, s, out, oy, ox, dy, dx) };
                 ox += 1;
             }
         }
     }
 }
 
-/// All channels of `P` neighbouring output pixels, in blocks of 16, 8 and 1 lanes.
+/// All channels of `P` neighbouring output pixels, in blocks of 16, 8 and 1 lanes, and with
+/// `WIDE` first of 64 (one pixel) or 32 lanes: more multiply-adds per tap for the loop's
+/// index arithmetic, which dominated on the 7×7 and 14×14 maps, where 5×5 taps leave few
+/// interior pixels. The lanes' arithmetic and order are the same in every block.
 ///
 /// Safety: as for [`block`], less the channel bound, which this loop keeps.
 #[inline(always)]
-unsafe fn channels<const FMA: bool, const P: usize>(
+unsafe fn channels<const FMA: bool, const WIDE: bool, const P: usize>(
     g: &Geometry,
     s: Slices,
     out: &mut [f32],
@@ -398,6 +403,16 @@ unsafe fn channels<const FMA: bool, const P: usize>(
     dx: (usize, usize),
 ) {
     let mut cb = 0;
+    if WIDE && P == 1 {
+        while cb + 64 <= g.c {
+            unsafe { block::<FMA, 64, P>(g, s, out, (oy, ox, cb), dy, dx) };
+            cb += 64;
+        }
+        while cb + 32 <= g.c {
+            unsafe { block::<FMA, 32, P>(g, s, out, (oy, ox, cb), dy, dx) };
+            cb += 32;
+        }
+    }
     while cb + 16 <= g.c {
         unsafe { block::<FMA, 16, P>(g, s, out, (oy, ox, cb), dy, dx) };
         cb += 16;
