@@ -402,7 +402,10 @@ fn int8_model_and_table_stay_within_one_point_of_float() {
     // 1e-9: the gap of two share-of-queries ratios is not exact in binary floating point.
     assert!(dr1 >= -1.0 - 1e-9, "int8 R@1 cost {dr1:.2} points");
     assert!(dsdm >= -1.0 - 1e-9, "int8 SDM@1 cost {dsdm:.2} points");
-    assert!(dr1.abs() <= 2.0 && dsdm.abs() <= 2.0, "int8 R@1 {dr1:.2} / SDM@1 {dsdm:.2} points off");
+    assert!(
+        dr1.abs() <= 2.0 && dsdm.abs() <= 2.0,
+        "int8 R@1 {dr1:.2} / SDM@1 {dsdm:.2} points off"
+    );
     let cc = eval::centred_cosines(&f.queries, &q.queries);
     let mean = cc.iter().sum::<f64>() / cc.len() as f64;
     println!("centred cosine f32 vs int8 model, queries: mean {mean:.5}");

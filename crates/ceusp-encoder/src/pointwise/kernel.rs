@@ -59,10 +59,12 @@ pub struct Pointwise {
     zero_point: i32,
     /// The AVX2 kernel's weights: per tile of [`ROWS`] channels (zero rows past `m`), per
     /// pair of input channels, [`ROWS`] × two i16 (`w[2j]` low, `w[2j+1]` high).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     packed: Vec<i32>,
     /// The VNNI kernel's weights and bias, when every weight fits i8: per tile of
     /// [`VNNI_ROWS`] channels, per four input channels, [`VNNI_ROWS`] × four i8; the bias
     /// less `128 · Σ_k w` for the input's offset to u8.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     vnni: Option<(Vec<i32>, Vec<i32>)>,
 }
 

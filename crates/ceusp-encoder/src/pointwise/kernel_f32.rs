@@ -42,8 +42,10 @@ pub struct PointwiseF32 {
     clamp: (Option<f32>, Option<f32>),
     /// Per tile of [`AVX512_ROWS`] channels (zero rows past `m`), per input channel, the
     /// tile's weights.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     packed512: Vec<f32>,
     /// The same for tiles of [`AVX2_ROWS`].
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     packed256: Vec<f32>,
 }
 
