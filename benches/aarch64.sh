@@ -77,8 +77,10 @@ print("\n`TRACT_CPU_AARCH64_KIND` tells tract the core (under qemu-user it would
       "host's /proc/cpuinfo); on a board tract probes it itself.")
 print("\nThe gate: f32 within 1e-4 per component; int8 cosine ≥ 0.99. In the EfficientNet-Lite0 "
       "int8 graph float layers feed requantizations, so float rounding that differs between "
-      "kernels can flip an int8 step and move a component by ~1e-2 (measured on x86-64 between "
-      "tract's and our depthwise kernel: max 1.84e-2, min centred cosine 0.9944).")
+      "kernels can flip an int8 step and move a component by ~1e-2 (measured on x86-64 when our "
+      "depthwise kernel still fused its multiply-adds there: max 1.84e-2, min centred cosine "
+      "0.9944). Both sides now round as tract does, hence the small int8 spread above; the gate "
+      "stays loose for CPUs whose float kernels round otherwise.")
 if worst > 1e-4:
     sys.exit(f"aarch64 f32 descriptors differ from x86-64 by {worst:.2e} (> 1e-4)")
 PY
