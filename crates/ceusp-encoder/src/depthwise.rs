@@ -18,7 +18,8 @@
 //! clip (ReLU6): `i8 → dequantize → clip → conv → clip → quantize → i8`. The rewrite
 //! folds those ends into the op ([`Int8Input`], [`Int8Output`]): they are computed on
 //! the way into and out of the channel-last copies the kernel works on, in tract's
-//! arithmetic, instead of as four passes of their own over the float map.
+//! arithmetic, instead of as four passes of their own over the float map. A float output's
+//! clip is folded the same way ([`Clip`]).
 
 // Both call their AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
 #[allow(unsafe_code)]
@@ -31,7 +32,7 @@ use std::cell::RefCell;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 
-pub use ends::{Int8Input, Int8Output};
+pub use ends::{Clip, Int8Input, Int8Output};
 pub use kernel::Geometry;
 
 /// An undilated float depthwise convolution (any stride) with constant weights and bias, on
@@ -53,6 +54,8 @@ pub struct NativeDepthwise {
     pub input_i8: Option<Int8Input>,
     /// The clip and quantizer folded behind, when the output is i8.
     pub output_i8: Option<Int8Output>,
+    /// The clip folded behind, when the output is float.
+    pub output_clip: Option<Clip>,
     /// `[kh·kw, C]`, tap-major.
     weights: Arc<Tensor>,
     /// `[C]`.
@@ -81,6 +84,7 @@ impl NativeDepthwise {
             fused: true,
             input_i8: None,
             output_i8: None,
+            output_clip: None,
             weights: Arc::new(tensor1(&weights)),
             bias: Arc::new(tensor1(&bias)),
         })
@@ -114,6 +118,15 @@ impl NativeDepthwise {
     pub fn with_output_i8(self, end: Int8Output) -> NativeDepthwise {
         NativeDepthwise {
             output_i8: Some(end),
+            output_clip: None,
+            ..self
+        }
+    }
+
+    /// The same op writing floats through `end` (an i8 output has its own clip).
+    pub fn with_output_clip(self, end: Clip) -> NativeDepthwise {
+        NativeDepthwise {
+            output_clip: self.output_i8.is_none().then_some(end),
             ..self
         }
     }
@@ -169,6 +182,8 @@ impl Op for NativeDepthwise {
             },
             if self.output_i8.is_some() {
                 ", to i8"
+            } else if self.output_clip.is_some() {
+                ", clipped"
             } else {
                 ""
             },
@@ -235,11 +250,20 @@ impl NativeDepthwise {
             }
         };
         match (dst, self.channels_last) {
-            (Sink::F32(y), true) => nhwc(g, input, w, b, y),
+            (Sink::F32(y), true) => {
+                let done = nhwc(g, input, w, b, y);
+                if let Some(end) = &self.output_clip {
+                    ends::clip_in_place(y, end);
+                }
+                done
+            }
             (Sink::F32(y), false) => {
                 t_out.resize(y.len(), 0.0);
                 let done = nhwc(g, input, w, b, t_out);
-                ends::transpose(hw_out, g.c, t_out, y);
+                match &self.output_clip {
+                    Some(end) => ends::transpose_clip(hw_out, g.c, t_out, y, end),
+                    None => ends::transpose(hw_out, g.c, t_out, y),
+                }
                 done
             }
             (Sink::I8(y, end), layout) => {

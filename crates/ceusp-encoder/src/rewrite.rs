@@ -35,7 +35,7 @@ use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
-use super::depthwise::{Geometry, Int8Input, Int8Output, NativeDepthwise};
+use super::depthwise::{Clip, Geometry, Int8Input, Int8Output, NativeDepthwise};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseF32, NativePointwiseI8, Pointwise, PointwiseF32};
 use super::quantize::NativeQuantizeI8;
@@ -665,11 +665,13 @@ pub fn native_depthwise(
     // multiply-adds flipped enough int8 steps there to cost the EfficientNet-Lite0 int8
     // model 1.17 points of R@1 on the 600-query sim split, so there the kernel rounds as
     // tract does, and the descriptors are tract's.
-    if !is_quantized(model) {
-        return replace_unary("native-depthwise", model, node, op);
-    }
-    let mut op = op.unfused();
-    // The int8 ends: `i8 → dequantize → clip →` this conv `→ clip → quantize → i8`.
+    let mut op = if is_quantized(model) {
+        op.unfused()
+    } else {
+        op
+    };
+    // The int8 ends, `i8 → dequantize → clip →` this conv `→ clip → quantize → i8`, or
+    // the float clip behind it.
     let (mut first, mut last) = (node.inputs[0], OutletId::new(node.id, 0));
     if let Some((input, end)) = int8_input(model, node)? {
         op = op.with_input_i8(end);
@@ -678,6 +680,9 @@ pub fn native_depthwise(
     if let Some((output, end)) = int8_output(model, node)? {
         op = op.with_output_i8(end);
         last = output;
+    } else if let Some((output, (lo, hi))) = float_clip(model, node)? {
+        op = op.with_output_clip(Clip { lo, hi });
+        last = OutletId::new(output.id, 0);
     }
     let (input_fact, output_fact) = (model.outlet_fact(first)?, model.outlet_fact(last)?);
     match op.output_facts(&[input_fact]) {
@@ -775,12 +780,12 @@ fn int8_input(model: &TypedModel, node: &TypedNode) -> TractResult<Option<(Outle
     Ok(Some((dq.inputs[0], end)))
 }
 
-/// `Max → Min → quantize` behind the depthwise conv `node`, each fed only by the one
-/// before: the i8 outlet they end at and the end to fuse.
-fn int8_output(
-    model: &TypedModel,
+/// `Max → Min` behind `node`, the `Max` fed only by `node` and the `Min` only by the
+/// `Max`: the `Min` node and the bounds (lo, hi).
+fn float_clip<'a>(
+    model: &'a TypedModel,
     node: &TypedNode,
-) -> TractResult<Option<(OutletId, Int8Output)>> {
+) -> TractResult<Option<(&'a TypedNode, (f32, f32))>> {
     let Some(max) = only_successor(model, node) else {
         return Ok(None);
     };
@@ -791,6 +796,18 @@ fn int8_output(
         return Ok(None);
     };
     let Some((_, hi)) = clip_bound(model, min, true)?.filter(|(x, _)| x.node == max.id) else {
+        return Ok(None);
+    };
+    Ok(Some((min, (lo, hi))))
+}
+
+/// `Max → Min → quantize` behind the depthwise conv `node`, each fed only by the one
+/// before: the i8 outlet they end at and the end to fuse.
+fn int8_output(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<(OutletId, Int8Output)>> {
+    let Some((min, (lo, hi))) = float_clip(model, node)? else {
         return Ok(None);
     };
     let Some(q) = only_successor(model, min) else {

@@ -54,6 +54,39 @@ impl Int8Output {
     }
 }
 
+/// The float output end: `min(max(y, lo), hi)` (a clip's `Max` and `Min` behind the conv,
+/// ReLU6 in MobileNet-style blocks), as the two ops compute it.
+#[derive(Clone, Copy, Debug)]
+pub struct Clip {
+    /// The lower bound.
+    pub lo: f32,
+    /// The upper bound.
+    pub hi: f32,
+}
+
+impl Clip {
+    /// One value, as `vmaxps` / `vminps` compute it: NaN gives `lo`, and −0 against a
+    /// bound of +0 gives the bound (`f32::max` leaves the sign of a zero unspecified, and
+    /// two inlinings of it disagreed).
+    #[inline(always)]
+    pub fn apply(&self, y: f32) -> f32 {
+        let v = if y > self.lo { y } else { self.lo };
+        if v < self.hi {
+            v
+        } else {
+            self.hi
+        }
+    }
+}
+
+impl PartialEq for Clip {
+    fn eq(&self, o: &Self) -> bool {
+        (self.lo.to_bits(), self.hi.to_bits()) == (o.lo.to_bits(), o.hi.to_bits())
+    }
+}
+
+impl Eq for Clip {}
+
 impl PartialEq for Int8Input {
     fn eq(&self, o: &Self) -> bool {
         let bits = |v: &Self| {
@@ -94,6 +127,23 @@ pub fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
         return unsafe { avx2::transpose(rows, cols, src, dst) };
     }
     scalar(rows, cols, src, dst, 0, 0, |v| v)
+}
+
+/// `dst[j][i] = end(src[i][j])`: transposed and clipped.
+pub fn transpose_clip(rows: usize, cols: usize, src: &[f32], dst: &mut [f32], end: &Clip) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { avx2::transpose_clip(rows, cols, src, dst, end) };
+    }
+    scalar(rows, cols, src, dst, 0, 0, |y| end.apply(y))
+}
+
+/// `end` over each element, in place (channel-last maps).
+pub fn clip_in_place(y: &mut [f32], end: &Clip) {
+    for v in y {
+        *v = end.apply(*v);
+    }
 }
 
 /// `dst[j][i] = end(src[i][j])`: an i8 map in, transposed and dequantized.
@@ -149,7 +199,7 @@ fn scalar<S: Copy, D>(
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{scalar, Int8Input, Int8Output};
+    use super::{scalar, Clip, Int8Input, Int8Output};
     use crate::lanes::x86::saturate_i8x8;
     use core::arch::x86_64::*;
 
@@ -225,6 +275,32 @@ mod avx2 {
             |j, i, v| unsafe { _mm256_storeu_ps(dst.as_mut_ptr().add(j * rows + i), v) },
         );
         scalar(rows, cols, src, dst, r8, c8, |v| v)
+    }
+
+    /// # Safety
+    /// AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose_clip(
+        rows: usize,
+        cols: usize,
+        src: &[f32],
+        dst: &mut [f32],
+        end: &Clip,
+    ) {
+        let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+        let (lo, hi) = (_mm256_set1_ps(end.lo), _mm256_set1_ps(end.hi));
+        let (r8, c8) = blocks(
+            rows,
+            cols,
+            // SAFETY (both): `i < rows8 ≤ rows`, `j + 8 ≤ cols8 ≤ cols`, so in bounds.
+            |i, j| unsafe { _mm256_loadu_ps(src.as_ptr().add(i * cols + j)) },
+            // `max(v, lo)` gives `lo` for NaN, as `f32::max` does.
+            |j, i, v| unsafe {
+                let c = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
+                _mm256_storeu_ps(dst.as_mut_ptr().add(j * rows + i), c)
+            },
+        );
+        scalar(rows, cols, src, dst, r8, c8, |y| end.apply(y))
     }
 
     /// # Safety
@@ -347,12 +423,26 @@ mod tests {
             transpose_in(rows, cols, &b, &mut ti, &din);
             let mut to = vec![0i8; len];
             transpose_out(rows, cols, &f, &mut to, &dout);
+            let clip = Clip { lo: 0.0, hi: 6.0 };
+            let mut tc = vec![0.0f32; len];
+            transpose_clip(rows, cols, &f, &mut tc, &clip);
+            let mut ic = f.clone();
+            clip_in_place(&mut ic, &clip);
+            assert!(ic
+                .iter()
+                .zip(&f)
+                .all(|(c, &y)| c.to_bits() == clip.apply(y).to_bits()));
             for i in 0..rows {
                 for j in 0..cols {
                     let (s, d) = (i * cols + j, j * rows + i);
                     assert_eq!(t[d].to_bits(), f[s].to_bits(), "{rows}×{cols} ({i}, {j})");
                     assert_eq!(ti[d].to_bits(), din.apply(b[s]).to_bits(), "in ({i}, {j})");
                     assert_eq!(to[d], dout.apply(f[s]), "out ({i}, {j}) of {}", f[s]);
+                    assert_eq!(
+                        tc[d].to_bits(),
+                        clip.apply(f[s]).to_bits(),
+                        "clip ({i}, {j})"
+                    );
                 }
             }
             let (mut mi, mut mo) = (vec![0.0f32; len], vec![0i8; len]);

@@ -600,6 +600,25 @@ fn native_depthwise_on_a_depthwise_conv() {
             .unwrap();
         assert_eq!((op.geometry.stride_h, op.geometry.stride_w), (2, 2));
     }
+    // The ReLU6 behind it is folded in (channel-first: on the transpose out), and it
+    // clips what tract's `Max` and `Min` clip.
+    let mut model = TypedModel::default();
+    let x = model.add_source("x", f32::fact([1, 20, 9, 10])).unwrap();
+    let y = wire_depthwise(&mut model, x, 20, 3);
+    let y = wire_relu6(&mut model, "act", y);
+    model.select_output_outlets(&[y]).unwrap();
+    let rule = only(|r| r.native_depthwise = true);
+    let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 8.0, 1e-5);
+    let op = ours
+        .nodes()
+        .iter()
+        .find_map(|n| n.op_as::<NativeDepthwise>())
+        .unwrap();
+    assert_eq!(op.output_clip, Some(Clip { lo: 0.0, hi: 6.0 }));
+    assert!(
+        !ours.nodes().iter().any(|n| n.name.starts_with("act.")),
+        "{ours}"
+    );
 }
 
 #[test]
