@@ -56,6 +56,8 @@ pub struct NativeDepthwise {
     pub output_i8: Option<Int8Output>,
     /// The clip folded behind, when the output is float.
     pub output_clip: Option<Clip>,
+    /// The clip folded in front, when the input is float.
+    pub input_clip: Option<Clip>,
     /// `[kh·kw, C]`, tap-major.
     weights: Arc<Tensor>,
     /// `[C]`.
@@ -85,6 +87,7 @@ impl NativeDepthwise {
             input_i8: None,
             output_i8: None,
             output_clip: None,
+            input_clip: None,
             weights: Arc::new(tensor1(&weights)),
             bias: Arc::new(tensor1(&bias)),
         })
@@ -110,6 +113,7 @@ impl NativeDepthwise {
     pub fn with_input_i8(self, end: Int8Input) -> NativeDepthwise {
         NativeDepthwise {
             input_i8: Some(end),
+            input_clip: None,
             ..self
         }
     }
@@ -119,6 +123,14 @@ impl NativeDepthwise {
         NativeDepthwise {
             output_i8: Some(end),
             output_clip: None,
+            ..self
+        }
+    }
+
+    /// The same op reading floats through `end` (an i8 input has its own clip).
+    pub fn with_input_clip(self, end: Clip) -> NativeDepthwise {
+        NativeDepthwise {
+            input_clip: self.input_i8.is_none().then_some(end),
             ..self
         }
     }
@@ -177,6 +189,8 @@ impl Op for NativeDepthwise {
             if self.fused { "" } else { " unfused" },
             if self.input_i8.is_some() {
                 ", from i8"
+            } else if self.input_clip.is_some() {
+                ", clipped in"
             } else {
                 ""
             },
@@ -231,19 +245,29 @@ impl NativeDepthwise {
         );
         let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
         let (t_in, t_out) = scratch;
-        let input: &[f32] = match (src, self.channels_last) {
-            (Source::F32(x), true) => x,
-            (Source::F32(x), false) => {
+        let input: &[f32] = match (src, self.channels_last, &self.input_clip) {
+            (Source::F32(x), true, None) => x,
+            (Source::F32(x), true, Some(end)) => {
+                t_in.resize(x.len(), 0.0);
+                ends::map_clip(x, t_in, end);
+                t_in
+            }
+            (Source::F32(x), false, None) => {
                 t_in.resize(x.len(), 0.0);
                 ends::transpose(g.c, hw_in, x, t_in);
                 t_in
             }
-            (Source::I8(x, end), true) => {
+            (Source::F32(x), false, Some(end)) => {
+                t_in.resize(x.len(), 0.0);
+                ends::transpose_clip(g.c, hw_in, x, t_in, end);
+                t_in
+            }
+            (Source::I8(x, end), true, _) => {
                 t_in.resize(x.len(), 0.0);
                 ends::map_in(x, t_in, &end);
                 t_in
             }
-            (Source::I8(x, end), false) => {
+            (Source::I8(x, end), false, _) => {
                 t_in.resize(x.len(), 0.0);
                 ends::transpose_in(g.c, hw_in, x, t_in, &end);
                 t_in

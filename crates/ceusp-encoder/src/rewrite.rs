@@ -676,6 +676,9 @@ pub fn native_depthwise(
     if let Some((input, end)) = int8_input(model, node)? {
         op = op.with_input_i8(end);
         first = input;
+    } else if let Some((input, (lo, hi))) = float_clip_before(model, node)? {
+        op = op.with_input_clip(Clip { lo, hi });
+        first = input;
     }
     if let Some((output, end)) = int8_output(model, node)? {
         op = op.with_output_i8(end);
@@ -755,12 +758,7 @@ fn clip_bound(
 fn int8_input(model: &TypedModel, node: &TypedNode) -> TractResult<Option<(OutletId, Int8Input)>> {
     use tract_onnx::tract_core::ops::quant::DequantizeLinearF32;
     let single = |n: &TypedNode| only_successor(model, n).is_some();
-    let min = model.node(node.inputs[0].node);
-    let Some((into_min, hi)) = clip_bound(model, min, true)? else {
-        return Ok(None);
-    };
-    let max = model.node(into_min.node);
-    let Some((into_max, lo)) = clip_bound(model, max, false)? else {
+    let Some((into_max, (lo, hi))) = float_clip_before(model, node)? else {
         return Ok(None);
     };
     let dq = model.node(into_max.node);
@@ -768,7 +766,7 @@ fn int8_input(model: &TypedModel, node: &TypedNode) -> TractResult<Option<(Outle
         return Ok(None);
     };
     let source = model.outlet_fact(dq.inputs[0])?;
-    if !(single(min) && single(max) && single(dq)) || source.datum_type != i8::datum_type() {
+    if !single(dq) || source.datum_type != i8::datum_type() {
         return Ok(None);
     }
     let end = Int8Input {
@@ -778,6 +776,27 @@ fn int8_input(model: &TypedModel, node: &TypedNode) -> TractResult<Option<(Outle
         hi,
     };
     Ok(Some((dq.inputs[0], end)))
+}
+
+/// `Max → Min` in front of `node` (its first input), each feeding only the next: what the
+/// `Max` reads and the bounds (lo, hi).
+fn float_clip_before(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<(OutletId, (f32, f32))>> {
+    let single = |n: &TypedNode| only_successor(model, n).is_some();
+    let min = model.node(node.inputs[0].node);
+    let Some((into_min, hi)) = clip_bound(model, min, true)? else {
+        return Ok(None);
+    };
+    let max = model.node(into_min.node);
+    let Some((into_max, lo)) = clip_bound(model, max, false)? else {
+        return Ok(None);
+    };
+    if !(single(min) && single(max)) {
+        return Ok(None);
+    }
+    Ok(Some((into_max, (lo, hi))))
 }
 
 /// `Max → Min` behind `node`, the `Max` fed only by `node` and the `Min` only by the

@@ -139,6 +139,13 @@ pub fn transpose_clip(rows: usize, cols: usize, src: &[f32], dst: &mut [f32], en
     scalar(rows, cols, src, dst, 0, 0, |y| end.apply(y))
 }
 
+/// `dst[i] = end(src[i])` (channel-last maps).
+pub fn map_clip(src: &[f32], dst: &mut [f32], end: &Clip) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = end.apply(s);
+    }
+}
+
 /// `end` over each element, in place (channel-last maps).
 pub fn clip_in_place(y: &mut [f32], end: &Clip) {
     for v in y {

@@ -600,10 +600,11 @@ fn native_depthwise_on_a_depthwise_conv() {
             .unwrap();
         assert_eq!((op.geometry.stride_h, op.geometry.stride_w), (2, 2));
     }
-    // The ReLU6 behind it is folded in (channel-first: on the transpose out), and it
-    // clips what tract's `Max` and `Min` clip.
+    // The ReLU6s in front and behind are folded in (channel-first: on the transposes),
+    // and they clip what tract's `Max` and `Min` clip.
     let mut model = TypedModel::default();
     let x = model.add_source("x", f32::fact([1, 20, 9, 10])).unwrap();
+    let x = wire_relu6(&mut model, "pre", x);
     let y = wire_depthwise(&mut model, x, 20, 3);
     let y = wire_relu6(&mut model, "act", y);
     model.select_output_outlets(&[y]).unwrap();
@@ -615,10 +616,9 @@ fn native_depthwise_on_a_depthwise_conv() {
         .find_map(|n| n.op_as::<NativeDepthwise>())
         .unwrap();
     assert_eq!(op.output_clip, Some(Clip { lo: 0.0, hi: 6.0 }));
-    assert!(
-        !ours.nodes().iter().any(|n| n.name.starts_with("act.")),
-        "{ours}"
-    );
+    assert_eq!(op.input_clip, Some(Clip { lo: 0.0, hi: 6.0 }));
+    let clips = |n: &TypedNode| n.name.starts_with("act.") || n.name.starts_with("pre.");
+    assert!(!ours.nodes().iter().any(clips), "{ours}");
 }
 
 #[test]
