@@ -22,6 +22,7 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod broadcast;
 pub mod depthwise;
 mod lanes;
 pub mod lut;

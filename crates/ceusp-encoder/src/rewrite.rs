@@ -15,6 +15,8 @@
 //!   on our [`NativePointwiseI8`], zero points and requantization fused (AVX2 CPUs).
 //! - [`native_pointwise_f32`]: the float 1×1 convs, with their bias and ReLU6, on our
 //!   [`NativePointwiseF32`], which reads the image without tract's packing pass.
+//! - [`native_broadcast_mul`]: products of two broadcasting maps (the RCA's attention
+//!   weights) on our [`NativeBroadcastMul`].
 //! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
 //! - [`native_lut`]: the int8 GELU tables on our vectorised [`NativeLut`].
 //!
@@ -35,6 +37,7 @@ use tract_onnx::tract_core::optim::{Optimizer, OptimizerSession, TypedPass};
 use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
+use super::broadcast::NativeBroadcastMul;
 use super::depthwise::{Clip, Geometry, Int8Input, Int8Output, NativeDepthwise};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseF32, NativePointwiseI8, Pointwise, PointwiseF32};
@@ -59,6 +62,9 @@ pub struct Rewrites {
     /// [`native_depthwise`]: float depthwise convs run on our vectorised kernel
     /// ([`NativeDepthwise`]); where it fires, [`depthwise_channels_last`] has nothing left.
     pub native_depthwise: bool,
+    /// [`native_broadcast_mul`]: products of two broadcasting maps run as
+    /// [`NativeBroadcastMul`].
+    pub native_broadcast_mul: bool,
     /// [`native_quantize`]: activation quantizers run vectorised ([`NativeQuantizeI8`]).
     pub native_quantize: bool,
     /// [`native_lut`]: byte lookup tables (GELU) run vectorised ([`NativeLut`]).
@@ -74,6 +80,7 @@ impl Rewrites {
         native_pointwise: true,
         native_pointwise_f32: true,
         native_depthwise: true,
+        native_broadcast_mul: true,
         native_quantize: true,
         native_lut: true,
     };
@@ -85,6 +92,7 @@ impl Rewrites {
         native_pointwise: false,
         native_pointwise_f32: false,
         native_depthwise: false,
+        native_broadcast_mul: false,
         native_quantize: false,
         native_lut: false,
     };
@@ -111,6 +119,8 @@ pub struct Applied {
     pub native_pointwise_f32: usize,
     /// Depthwise convs now run as [`NativeDepthwise`].
     pub native_depthwise: usize,
+    /// Broadcast products now run as [`NativeBroadcastMul`].
+    pub native_broadcast_mul: usize,
     /// Quantizers now run as [`NativeQuantizeI8`].
     pub native_quantize: usize,
     /// Lookup tables now run as [`NativeLut`].
@@ -175,6 +185,7 @@ fn optimize_with(
     // `depthwise_channels_last` sees them.
     let native = add(rewrites.native_depthwise, native_depthwise);
     let pointwise_f32 = add(rewrites.native_pointwise_f32, native_pointwise_f32);
+    let broadcast_mul = add(rewrites.native_broadcast_mul, native_broadcast_mul);
     // Before the spatial-axis merge, which would otherwise take these einsums first.
     let pointwise = add_at(
         rewrites.native_pointwise,
@@ -193,6 +204,7 @@ fn optimize_with(
         split_reductions: reductions.load(Ordering::Relaxed),
         native_pointwise: pointwise.load(Ordering::Relaxed),
         native_pointwise_f32: pointwise_f32.load(Ordering::Relaxed),
+        native_broadcast_mul: broadcast_mul.load(Ordering::Relaxed),
         native_depthwise: native.load(Ordering::Relaxed),
         native_quantize: quantize.load(Ordering::Relaxed),
         native_lut: lut.load(Ordering::Relaxed),
@@ -1295,6 +1307,57 @@ pub fn native_quantize(
     };
     // Only where tract's output is a plain i8 too (no attached quantization parameters).
     replace_unary("native-quantize", model, node, op)
+}
+
+/// Replaces a float `Mul` of two maps that both broadcast (neither has the output's
+/// shape) by [`NativeBroadcastMul`].
+pub fn native_broadcast_mul(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    use tract_onnx::tract_core::ops::math::Mul;
+    let Some(op) = node.op_as::<TypedBinOp>() else {
+        return Ok(None);
+    };
+    if !op.0.is::<Mul>() || node.inputs.len() != 2 {
+        return Ok(None);
+    }
+    let (a, b) = (
+        model.outlet_fact(node.inputs[0])?,
+        model.outlet_fact(node.inputs[1])?,
+    );
+    let y = model.outlet_fact(OutletId::new(node.id, 0))?;
+    let (Some(sa), Some(sb), Some(sy)) = (
+        a.shape.as_concrete(),
+        b.shape.as_concrete(),
+        y.shape.as_concrete(),
+    ) else {
+        return Ok(None);
+    };
+    let f32_dt = f32::datum_type();
+    if [a.datum_type, b.datum_type, y.datum_type] != [f32_dt; 3]
+        || a.konst.is_some()
+        || b.konst.is_some()
+        || a.is_exotic()
+        || b.is_exotic()
+        || sa == sy
+        || sb == sy
+    {
+        return Ok(None);
+    }
+    let op = NativeBroadcastMul { shape: sy.into() };
+    if op.output_facts(&[a, b]).is_err() {
+        return Ok(None);
+    }
+    let mut patch = patch_once("native-broadcast-mul", &node.name);
+    let inputs = [
+        patch.tap_model(model, node.inputs[0])?,
+        patch.tap_model(model, node.inputs[1])?,
+    ];
+    let wire = patch.wire_node(&node.name, op, &inputs)?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
 }
 
 /// Replaces tract's element-wise `LookupTable` (a 256-byte table over i8 or u8) by

@@ -46,7 +46,8 @@ pub struct BenchArgs {
     #[arg(long, conflicts_with = "stock_tract")]
     pub no_native_kernels: bool,
     /// All rewrites but these (repeatable), to measure one kernel: `native-pointwise`,
-    /// `native-pointwise-f32`, `native-depthwise`, `native-quantize`, `native-lut`.
+    /// `native-pointwise-f32`, `native-depthwise`, `native-broadcast-mul`, `native-quantize`,
+    /// `native-lut`.
     #[arg(long, value_name = "REWRITE", conflicts_with_all = ["stock_tract", "no_native_kernels"])]
     pub without: Vec<String>,
 }
@@ -59,6 +60,7 @@ fn all_but(names: &[String]) -> Result<Rewrites, String> {
             "native-pointwise" => r.native_pointwise = false,
             "native-pointwise-f32" => r.native_pointwise_f32 = false,
             "native-depthwise" => r.native_depthwise = false,
+            "native-broadcast-mul" => r.native_broadcast_mul = false,
             "native-quantize" => r.native_quantize = false,
             "native-lut" => r.native_lut = false,
             other => return Err(format!("--without {other}: not a rewrite this flag knows")),
@@ -80,6 +82,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             native_pointwise: false,
             native_pointwise_f32: false,
             native_depthwise: false,
+            native_broadcast_mul: false,
             native_quantize: false,
             native_lut: false,
             ..Rewrites::ALL

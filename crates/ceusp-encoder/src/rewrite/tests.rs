@@ -621,6 +621,29 @@ fn native_depthwise_on_a_depthwise_conv() {
     assert!(!ours.nodes().iter().any(clips), "{ours}");
 }
 
+/// The RCA's product of channel and spatial attention weights, both broadcasting: tract's
+/// bits; a product with one full operand stays tract's.
+#[test]
+fn native_broadcast_mul_on_an_outer_product() {
+    use tract_onnx::tract_core::ops::array::Slice;
+    use tract_onnx::tract_core::ops::math::mul;
+    // x [1,7,20,6] → channel means [1,7,1,1] and a spatial slice [1,1,20,6], multiplied.
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, 7, 20, 6])).unwrap();
+    let reduce = Reduce {
+        axes: tvec![2, 3],
+        reducer: Reducer::Sum,
+    };
+    let channel = m.wire_node("channel", reduce, &[x]).unwrap()[0];
+    let spatial = m.wire_node("spatial", Slice::new(1, 0, 1), &[x]).unwrap()[0];
+    let y = m.wire_node("outer", mul(), &[channel, spatial]).unwrap()[0];
+    let z = m.wire_node("full", mul(), &[y, x]).unwrap()[0];
+    m.select_output_outlets(&[z]).unwrap();
+    let rule = only(|r| r.native_broadcast_mul = true);
+    let ours = against_stock(&m, rule, |a| a.native_broadcast_mul, 1, 8.0, 0.0);
+    assert_eq!(has::<NativeBroadcastMul>(&ours), 1, "{ours}");
+}
+
 #[test]
 fn native_quantize_on_a_quantizer() {
     // Inputs past the i8 range: saturation both ways.
