@@ -98,9 +98,10 @@ print("Milliseconds per image. *1 thread*: median latency of one image at a time
       f"*{cores} cores*: tract encodes one image per thread, {cores} in flight (1000 / throughput); "
       f"onnxruntime splits each image over {cores} intra-op threads (median latency). "
       "*tract*: as `ceusp_encoder` runs it, with our graph rewrites "
-      "(`crates/ceusp-encoder/src/rewrite.rs`) and native kernels (quantized 1×1 conv with its requantization, "
-      "depthwise conv with its int8 ends, quantizer, lookup table: `crates/ceusp-encoder/src/pointwise.rs`, "
-      "`depthwise.rs`, `quantize.rs`, `lut.rs`); *stock*: tract's own `into_optimized` "
+      "(`crates/ceusp-encoder/src/rewrite.rs`) and native kernels (1×1 convs, quantized with their "
+      "requantization and float with their bias and ReLU6; depthwise convs with their int8 ends or ReLU6s; "
+      "broadcast products; quantizer; lookup table: `crates/ceusp-encoder/src/pointwise.rs`, "
+      "`depthwise.rs`, `broadcast.rs`, `quantize.rs`, `lut.rs`); *stock*: tract's own `into_optimized` "
       "(`--stock-tract`).\n")
 print(f"| model | precision | tract, 1 thread | stock tract, 1 thread | onnxruntime, 1 thread "
       f"| tract, {cores} cores | stock tract, {cores} cores | onnxruntime, {cores} cores |")
