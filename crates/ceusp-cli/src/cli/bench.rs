@@ -40,8 +40,8 @@ pub struct BenchArgs {
     /// measure what they buy.
     #[arg(long)]
     pub stock_tract: bool,
-    /// Our rewrites except the native kernels (tract's own quantized matmuls,
-    /// `DepthWiseConv`, `QuantizeLinearI8` and `LookupTable` run), to measure what those
+    /// Our rewrites except the native kernels (tract's own matmuls, `DepthWiseConv`,
+    /// broadcasting `Mul`, `QuantizeLinearI8` and `LookupTable` run), to measure what those
     /// kernels buy.
     #[arg(long, conflicts_with = "stock_tract")]
     pub no_native_kernels: bool,
