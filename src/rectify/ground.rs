@@ -195,6 +195,69 @@ impl GroundView {
         self.pixel_of_camera(apply(&self.out_to_cam, [i as f64, j as f64, 1.0]))
     }
 
+    /// Output pixel (i, j)'s centre, raised `height_m` above the ground plane (a roof, a
+    /// crown: a height model's value there) → source pixel. A point at or above the
+    /// camera's height, or not well below the horizon, is [`RectifyError::GroundNotHit`].
+    pub fn source_of_output_at(
+        &self,
+        i: u32,
+        j: u32,
+        height_m: f64,
+    ) -> Result<(f64, f64), RectifyError> {
+        if !height_m.is_finite() {
+            return Err(RectifyError::NonFinite);
+        }
+        let (e, n) = self.ground_of_output(i, j)?;
+        if !below_horizon([e, n, height_m - self.pose.agl_m]) {
+            return Err(RectifyError::GroundNotHit);
+        }
+        // The ground point's camera vector plus the height along the world's up axis
+        // (linear in the height, so height 0 is `source_of_output` exactly).
+        let mut c = apply(&self.out_to_cam, [i as f64, j as f64, 1.0]);
+        for (ck, rk) in c.iter_mut().zip(&self.rot_t) {
+            *ck += height_m * rk[2];
+        }
+        self.pixel_of_camera(c)
+    }
+
+    /// [`warp_rgb8`](Self::warp_rgb8) over a height model: output pixel (i, j) samples the
+    /// frame where the camera sees the surface point `heights[j·out_px + i]` metres above
+    /// the ground plane, so roofs and crowns land on their footprints, as in a true
+    /// orthophoto. Occlusion is not modelled: ground hidden behind a taller surface takes
+    /// that surface's colour. Heights of 0 give `warp_rgb8`'s bytes.
+    pub fn warp_rgb8_over(
+        &self,
+        src: &[u8],
+        src_w: u32,
+        src_h: u32,
+        heights: &[f32],
+        dst: &mut [u8],
+    ) -> Result<(), RectifyError> {
+        if src_w != self.lens.cam.width || src_h != self.lens.cam.height {
+            return Err(RectifyError::FrameSize);
+        }
+        let n = self.out_px as usize;
+        let src_len = (src_w as usize)
+            .checked_mul(src_h as usize)
+            .and_then(|m| m.checked_mul(3));
+        let dst_len = n.checked_mul(n).and_then(|m| m.checked_mul(3));
+        if src_len != Some(src.len())
+            || dst_len != Some(dst.len())
+            || heights.len() * 3 != dst.len()
+        {
+            return Err(RectifyError::BufferSize);
+        }
+        for (k, (out, &h)) in dst.chunks_exact_mut(3).zip(heights).enumerate() {
+            let (i, j) = ((k % n) as u32, (k / n) as u32);
+            let rgb = match self.source_of_output_at(i, j, h as f64) {
+                Ok((x, y)) => sample_rgb8(src, src_w, src_h, x, y),
+                Err(_) => [0; 3],
+            };
+            out.copy_from_slice(&rgb);
+        }
+        Ok(())
+    }
+
     /// Warps an interleaved RGB8 frame (`src_w`×`src_h`, the camera's size) into the
     /// `out_px`×`out_px` RGB8 view `dst`.
     ///
@@ -337,6 +400,60 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Straight down, a point `h` above the ground at ground offset (e, n) is seen where
+    /// the ground point (e, n)·agl/(agl − h) would be: the relief displacement that the
+    /// height model undoes.
+    #[test]
+    fn raised_points_project_with_their_relief_displacement() {
+        let c = CameraModel::from_hfov(64, 64, 70.0).unwrap();
+        let agl = 100.0;
+        let v = GroundView::new(&c, &GimbalPose::nadir(agl), 64.0 * agl / c.fx, 64).unwrap();
+        for (i, j, h) in [(5u32, 9u32, 20.0), (60, 3, 45.5), (31, 31, 10.0)] {
+            let (e, n) = v.ground_of_output(i, j).unwrap();
+            let k = agl / (agl - h);
+            let want = v.pixel_of_ground(e * k, n * k).unwrap();
+            let got = v.source_of_output_at(i, j, h).unwrap();
+            assert!(
+                (got.0 - want.0).abs() < 1e-9 && (got.1 - want.1).abs() < 1e-9,
+                "{got:?} {want:?}"
+            );
+            assert_eq!(v.source_of_output_at(i, j, 0.0), v.source_of_output(i, j));
+        }
+        // At or above the camera, or not a number: typed errors.
+        assert_eq!(
+            v.source_of_output_at(3, 3, agl),
+            Err(RectifyError::GroundNotHit)
+        );
+        assert_eq!(
+            v.source_of_output_at(3, 3, f64::NAN),
+            Err(RectifyError::NonFinite)
+        );
+        assert_eq!(
+            v.source_of_output_at(64, 3, 1.0),
+            Err(RectifyError::OutputPixel)
+        );
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "safe code, covered natively")]
+    fn flat_heights_warp_as_the_ground_plane() {
+        let c = CameraModel::from_hfov(48, 40, 70.0).unwrap();
+        let v = GroundView::new(&c, &pose(-50.0, 2.0, 33.0, 90.0), 60.0, 24).unwrap();
+        let mut rng = SplitMix64::seed_from_u64(7);
+        let src: Vec<u8> = (0..48 * 40 * 3)
+            .map(|_| (rng.next_u64() >> 56) as u8)
+            .collect();
+        let (mut flat, mut over) = (vec![0u8; 24 * 24 * 3], vec![1u8; 24 * 24 * 3]);
+        v.warp_rgb8(&src, 48, 40, &mut flat).unwrap();
+        v.warp_rgb8_over(&src, 48, 40, &[0.0; 24 * 24], &mut over)
+            .unwrap();
+        assert_eq!(flat, over);
+        assert_eq!(
+            v.warp_rgb8_over(&src, 48, 40, &[0.0; 24 * 23], &mut over),
+            Err(RectifyError::BufferSize)
+        );
     }
 
     #[test]

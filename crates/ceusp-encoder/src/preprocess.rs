@@ -242,6 +242,41 @@ pub fn rectified(
     Ok((out, view))
 }
 
+/// [`rectified`] over a height model: `height(east_m, north_m)` is the surface height
+/// (metres above the ground plane of `pose.agl_m`) at a ground point given relative to the
+/// view's centre (the image-centre ground point, where a candidate tile would be placed);
+/// each output pixel samples the frame where the camera sees that surface
+/// ([`GroundView::warp_rgb8_over`]).
+pub fn rectified_over(
+    img: &DynamicImage,
+    pose: &GimbalPose,
+    camera: &str,
+    options: RectifyOptions,
+    height: &dyn Fn(f64, f64) -> f32,
+) -> Result<(RgbImage, GroundView), EncoderError> {
+    let rect = |error| EncoderError::Rectify { path: None, error };
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    let camera = CameraModel::parse_spec(camera, w, h).map_err(rect)?;
+    let footprint = options
+        .footprint_m
+        .unwrap_or(w as f64 * pose.agl_m / camera.fx);
+    let out_px = options.out_px.unwrap_or(w.min(h));
+    let view = GroundView::new(&camera, pose, footprint, out_px).map_err(rect)?;
+    let mut heights = Vec::with_capacity(out_px as usize * out_px as usize);
+    for j in 0..out_px {
+        for i in 0..out_px {
+            let (e, n) = view.ground_of_output(i, j).map_err(rect)?;
+            let (ce, cn) = view.centre_offset_m();
+            heights.push(height(e - ce, n - cn));
+        }
+    }
+    let mut out = RgbImage::new(out_px, out_px);
+    view.warp_rgb8_over(rgb.as_raw(), w, h, &heights, &mut out)
+        .map_err(rect)?;
+    Ok((out, view))
+}
+
 /// 8-bit RGB of any decoded image, resized to `size`×`size` unless already that size.
 pub fn rgb_resized(img: &DynamicImage, size: u32) -> RgbImage {
     let rgb = img.to_rgb8();
