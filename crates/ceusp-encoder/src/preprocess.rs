@@ -11,7 +11,7 @@ use std::path::Path;
 use image::{DynamicImage, RgbImage};
 
 use super::EncoderError;
-use ceusp_edge::rectify::{CameraModel, GimbalPose, GroundView};
+use ceusp_edge::rectify::{CameraModel, GimbalPose, GroundView, RectifyError};
 
 /// Decodes an image file (JPEG, PNG, TIFF; grey, 16-bit and alpha included).
 pub fn load(path: &Path) -> Result<DynamicImage, EncoderError> {
@@ -228,17 +228,11 @@ pub fn rectified(
     camera: &str,
     options: RectifyOptions,
 ) -> Result<(RgbImage, GroundView), EncoderError> {
-    let rect = |error| EncoderError::Rectify { path: None, error };
-    let rgb = img.to_rgb8();
-    let (w, h) = rgb.dimensions();
-    let camera = CameraModel::parse_spec(camera, w, h).map_err(rect)?;
-    let footprint = options
-        .footprint_m
-        .unwrap_or(w as f64 * pose.agl_m / camera.fx);
-    let out_px = options.out_px.unwrap_or(w.min(h));
-    let view = GroundView::new(&camera, pose, footprint, out_px).map_err(rect)?;
-    let mut out = RgbImage::new(out_px, out_px);
-    view.warp_rgb8(rgb.as_raw(), w, h, &mut out).map_err(rect)?;
+    let (rgb, view) = plan(img, pose, camera, options)?;
+    let n = view.out_px();
+    let mut out = RgbImage::new(n, n);
+    view.warp_rgb8(rgb.as_raw(), rgb.width(), rgb.height(), &mut out)
+        .map_err(rectify_error)?;
     Ok((out, view))
 }
 
@@ -254,27 +248,43 @@ pub fn rectified_over(
     options: RectifyOptions,
     height: &dyn Fn(f64, f64) -> f32,
 ) -> Result<(RgbImage, GroundView), EncoderError> {
-    let rect = |error| EncoderError::Rectify { path: None, error };
+    let (rgb, view) = plan(img, pose, camera, options)?;
+    let n = view.out_px();
+    let (ce, cn) = view.centre_offset_m();
+    let mut heights = Vec::with_capacity(n as usize * n as usize);
+    for j in 0..n {
+        for i in 0..n {
+            let (e, nn) = view.ground_of_output(i, j).map_err(rectify_error)?;
+            heights.push(height(e - ce, nn - cn));
+        }
+    }
+    let mut out = RgbImage::new(n, n);
+    view.warp_rgb8_over(rgb.as_raw(), rgb.width(), rgb.height(), &heights, &mut out)
+        .map_err(rectify_error)?;
+    Ok((out, view))
+}
+
+fn rectify_error(error: RectifyError) -> EncoderError {
+    EncoderError::Rectify { path: None, error }
+}
+
+/// The frame as RGB8 and the rectification plan for it: the camera spec resolved at the
+/// frame's size, the default footprint and output side filled in.
+fn plan(
+    img: &DynamicImage,
+    pose: &GimbalPose,
+    camera: &str,
+    options: RectifyOptions,
+) -> Result<(RgbImage, GroundView), EncoderError> {
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
-    let camera = CameraModel::parse_spec(camera, w, h).map_err(rect)?;
+    let camera = CameraModel::parse_spec(camera, w, h).map_err(rectify_error)?;
     let footprint = options
         .footprint_m
         .unwrap_or(w as f64 * pose.agl_m / camera.fx);
     let out_px = options.out_px.unwrap_or(w.min(h));
-    let view = GroundView::new(&camera, pose, footprint, out_px).map_err(rect)?;
-    let mut heights = Vec::with_capacity(out_px as usize * out_px as usize);
-    for j in 0..out_px {
-        for i in 0..out_px {
-            let (e, n) = view.ground_of_output(i, j).map_err(rect)?;
-            let (ce, cn) = view.centre_offset_m();
-            heights.push(height(e - ce, n - cn));
-        }
-    }
-    let mut out = RgbImage::new(out_px, out_px);
-    view.warp_rgb8_over(rgb.as_raw(), w, h, &heights, &mut out)
-        .map_err(rect)?;
-    Ok((out, view))
+    let view = GroundView::new(&camera, pose, footprint, out_px).map_err(rectify_error)?;
+    Ok((rgb, view))
 }
 
 /// 8-bit RGB of any decoded image, resized to `size`×`size` unless already that size.
