@@ -366,6 +366,14 @@ fn has<O: Op>(m: &TypedModel) -> usize {
     m.nodes().iter().filter(|n| n.op_is::<O>()).count()
 }
 
+/// The first `O` op of `m` (panics when there is none).
+fn first<O: Op>(m: &TypedModel) -> &O {
+    m.nodes()
+        .iter()
+        .find_map(|n| n.op_as::<O>())
+        .unwrap_or_else(|| panic!("no {} in {m}", std::any::type_name::<O>()))
+}
+
 fn is_quantized_einsum(n: &TypedNode) -> bool {
     n.op_as::<EinSum>().is_some_and(|e| e.q_params.is_some())
 }
@@ -449,11 +457,7 @@ fn native_pointwise_on_a_per_channel_quantized_pointwise_conv() {
             .unwrap_or_else(|| panic!("no abc_scales in {stock}"));
         let tracts = tracts.try_as_plain_ram().unwrap();
         let (ours, _) = optimized(&model, rule);
-        let op = ours
-            .nodes()
-            .iter()
-            .find_map(|n| n.op_as::<NativePointwiseI8>())
-            .unwrap();
+        let op = first::<NativePointwiseI8>(&ours);
         let bits = |v: &[f32]| v.iter().map(|s| s.to_bits()).collect::<Vec<_>>();
         assert_eq!(
             bits(op.conv.scale()),
@@ -513,11 +517,7 @@ fn native_depthwise_in_an_int8_graph_is_tracts_to_the_bit() {
     let model = int8_block();
     let rule = only(|r| r.native_depthwise = true);
     let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 8.0, 0.0);
-    let dw = ours
-        .nodes()
-        .iter()
-        .find_map(|n| n.op_as::<NativeDepthwise>())
-        .unwrap();
+    let dw = first::<NativeDepthwise>(&ours);
     assert!(!dw.fused);
     // The dequantizer and the clips and quantizer around it are folded in.
     assert!(dw.input_i8.is_some() && dw.output_i8.is_some(), "{ours}");
@@ -593,11 +593,7 @@ fn native_depthwise_on_a_depthwise_conv() {
         model.select_output_outlets(&[y]).unwrap();
         let rule = only(|r| r.native_depthwise = true);
         let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 1.0, 1e-5);
-        let op = ours
-            .nodes()
-            .iter()
-            .find_map(|n| n.op_as::<NativeDepthwise>())
-            .unwrap();
+        let op = first::<NativeDepthwise>(&ours);
         assert_eq!((op.geometry.stride_h, op.geometry.stride_w), (2, 2));
     }
     // The ReLU6s in front and behind are folded in (channel-first: on the transposes),
@@ -610,11 +606,7 @@ fn native_depthwise_on_a_depthwise_conv() {
     model.select_output_outlets(&[y]).unwrap();
     let rule = only(|r| r.native_depthwise = true);
     let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 8.0, 1e-5);
-    let op = ours
-        .nodes()
-        .iter()
-        .find_map(|n| n.op_as::<NativeDepthwise>())
-        .unwrap();
+    let op = first::<NativeDepthwise>(&ours);
     assert_eq!(op.output_clip, Some(Clip { lo: 0.0, hi: 6.0 }));
     assert_eq!(op.input_clip, Some(Clip { lo: 0.0, hi: 6.0 }));
     let clips = |n: &TypedNode| n.name.starts_with("act.") || n.name.starts_with("pre.");
