@@ -105,3 +105,40 @@ fn extreme_queries_on_a_valid_table() {
     };
     let _: TopK<3> = top_k(&view, &q.as_query(), Some(&huge)).unwrap();
 }
+
+/// Any f64 bit pattern, NaN and infinities included, or an ordinary value.
+fn wild() -> impl Strategy<Value = f64> {
+    prop_oneof![any::<u64>().prop_map(f64::from_bits), -1e4f64..1e4]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// A height grid of any values, corner and spacing either refuses to exist or answers
+    /// every height and line-of-sight question without panicking, in bounded time.
+    #[test]
+    fn arbitrary_height_grids(
+        heights in proptest::collection::vec(prop_oneof![any::<u32>().prop_map(f32::from_bits), -50f32..80.0], 0..80),
+        cols in 0usize..12,
+        corner in (wild(), wild()),
+        spacing in prop_oneof![wild(), 0.01f64..20.0],
+        camera in (wild(), wild(), wild()),
+        point in (wild(), wild(), wild()),
+    ) {
+        use ceusp_edge::rectify::HeightGrid;
+        let rows = if cols == 0 { 0 } else { heights.len() / cols };
+        let heights = &heights[..cols * rows];
+        if let Ok(g) = HeightGrid::new(heights, cols, rows, corner, spacing) {
+            let _ = g.height_at(point.0, point.1);
+            let _ = g.sees([camera.0, camera.1, camera.2], [point.0, point.1, point.2]);
+            let (bc, br) = g.blocks();
+            let mut maxima = vec![0f32; bc * br];
+            prop_assert!(g.block_maxima(&mut maxima).is_ok());
+            let fast = g.with_block_maxima(&maxima).unwrap();
+            prop_assert_eq!(
+                fast.sees([camera.0, camera.1, camera.2], [point.0, point.1, point.2]),
+                g.sees([camera.0, camera.1, camera.2], [point.0, point.1, point.2])
+            );
+        }
+    }
+}

@@ -46,10 +46,12 @@ use core::fmt;
 mod camera;
 mod ground;
 mod pose;
+mod relief;
 
 pub use camera::CameraModel;
 pub use ground::GroundView;
 pub use pose::GimbalPose;
+pub use relief::{HeightGrid, OCCLUSION_TOLERANCE_M};
 
 /// Every ray used must point at least this far below the horizon, degrees.
 pub const MIN_DEPRESSION_DEG: f64 = 1.0;
