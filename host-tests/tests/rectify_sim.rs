@@ -3,7 +3,9 @@
 //! nadir north-up frame of the same ground (normalised cross-correlation of the grey
 //! images), and much more so than the frame as shot. Buildings lean in the oblique view
 //! (flat-ground rectification cannot undo parallax), so the bound is well below 1; on
-//! the same world draped flat (`Relief::Flat`) the rectified frame must come much closer.
+//! the same world draped flat (`Relief::Flat`) the rectified frame must come much closer,
+//! and so must the frame rectified over the world's surface model (a `ceusp sim --dsm`
+//! GeoTIFF) on the ground the camera saw.
 
 use std::path::{Path, PathBuf};
 
@@ -139,4 +141,72 @@ fn on_flat_ground_rectification_leaves_only_resolution_and_haze() {
         "without relief the rectified frame should nearly be the nadir one: {flat:.3} (relief {relief:.3})"
     );
     assert!(flat > other + 0.5, "{flat:.3} vs another place {other:.3}");
+}
+
+/// NCC over the pixels `keep` selects.
+fn ncc_where(a: &[u8], b: &[u8], keep: &[bool]) -> f64 {
+    let pick = |img: &[u8]| -> Vec<u8> {
+        img.chunks(3)
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .flat_map(|(p, _)| p.iter().copied())
+            .collect()
+    };
+    ncc(&pick(a), &pick(b))
+}
+
+#[test]
+fn over_the_surface_model_the_seen_ground_matches_the_satellite_tile() {
+    let oblique_dir = twin("rectify-oblique", true, Relief::Scene);
+    let oblique = Split::denseuav(&oblique_dir).unwrap();
+    let poses = PoseTable::read(&oblique_dir.join("pose.csv")).unwrap();
+    // The twin's world, as `ceusp sim --dsm 0.5` writes it.
+    let spec = DatasetSpec::preset(Preset::Default, 23);
+    let dsm_path = oblique_dir.join("dsm-test.tif");
+    ceusp_cli::imagery::write_sim_dsm(&spec, 0.5, &dsm_path).unwrap();
+    let dsm = ceusp_cli::imagery::Dsm::open(&dsm_path).unwrap();
+    let (mut flat, mut over, mut hidden) = (Vec::new(), Vec::new(), Vec::new());
+    for o in &oblique.queries {
+        let pose = poses.get(&o.path).unwrap();
+        let img = preprocess::load(&o.path).unwrap();
+        let (plain, _) =
+            preprocess::rectified(&img, &pose.pose, &pose.camera, RectifyOptions::default())
+                .unwrap();
+        // The frame's centre placed at its true location (the tile a re-rank tries).
+        let at = dsm.around(o.position).expect("inside the model");
+        let surface = |e: f64, n: f64| at.height(e, n);
+        let v = preprocess::rectified_over_surface(
+            &img,
+            &pose.pose,
+            &pose.camera,
+            RectifyOptions::default(),
+            &surface,
+            at.spacing_m(),
+        )
+        .unwrap();
+        // The orthophoto tile of the same ground (same location and height).
+        let tile = oblique
+            .gallery
+            .iter()
+            .find(|g| g.location == o.location && g.height_m == o.height_m)
+            .expect("a tile of the query's ground");
+        let reference =
+            preprocess::rgb_resized(&preprocess::load(&tile.path).unwrap(), plain.width());
+        flat.push(ncc_where(plain.as_raw(), reference.as_raw(), &v.seen));
+        over.push(ncc_where(v.rgb.as_raw(), reference.as_raw(), &v.seen));
+        hidden.push(v.hidden);
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (f, o, h) = (mean(&flat), mean(&over), mean(&hidden));
+    println!(
+        "{} frames, on the ground the camera saw: NCC with the satellite tile {o:.3} over \
+         the surface model, {f:.3} over the ground plane; {:.1} % hidden",
+        flat.len(),
+        100.0 * h
+    );
+    assert!(
+        o > f + 0.1,
+        "the surface model should undo the relief: {o:.3} vs {f:.3}"
+    );
+    assert!(h > 0.02 && h < 0.4, "hidden share {h:.3}");
 }

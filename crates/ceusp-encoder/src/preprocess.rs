@@ -11,7 +11,7 @@ use std::path::Path;
 use image::{DynamicImage, RgbImage};
 
 use super::EncoderError;
-use ceusp_edge::rectify::{CameraModel, GimbalPose, GroundView, RectifyError};
+use ceusp_edge::rectify::{CameraModel, GimbalPose, GroundView, HeightGrid, RectifyError};
 
 /// Decodes an image file (JPEG, PNG, TIFF; grey, 16-bit and alpha included).
 pub fn load(path: &Path) -> Result<DynamicImage, EncoderError> {
@@ -264,6 +264,120 @@ pub fn rectified_over(
     Ok((out, view))
 }
 
+/// Below this percentile of a height model's values around a place lies the bare ground
+/// that the pose's height above ground is measured from.
+pub const GROUND_PERCENTILE: f64 = 5.0;
+
+/// Output pixels per side that share one line-of-sight test ([`HeightGrid::visibility`]).
+pub const VISIBILITY_STRIDE: u32 = 2;
+
+/// Most height-grid nodes per side: a finer model is sampled coarser.
+const MAX_GRID_SIDE: usize = 2048;
+
+/// A frame rectified over a surface model ([`rectified_over_surface`]).
+pub struct SurfaceView {
+    /// The north-up nadir view, hidden surface in the mean colour of the seen.
+    pub rgb: RgbImage,
+    /// The plan.
+    pub view: GroundView,
+    /// Share of the view's pixels the camera could not see.
+    pub hidden: f64,
+    /// Per output pixel (row-major), whether the camera saw it.
+    pub seen: Vec<bool>,
+}
+
+/// [`rectified`] with the frame's centre placed on a surface model: `surface(east_m,
+/// north_m)` is the model's height (metres, any datum; `None` where it has none) that many
+/// metres east/north of that place. The model is sampled every `spacing_m` over the view
+/// and the camera's ground position; the ground the pose's height is measured from is its
+/// [`GROUND_PERCENTILE`]th percentile there. Each output pixel samples the frame where the
+/// camera saw that surface point ([`GroundView::warp_rgb8_over`]), and points behind a
+/// taller surface ([`HeightGrid::visibility`]) take the mean colour of the seen ones: the
+/// encoder sees no occluder painted over the ground it hid. Without model values there,
+/// this is [`rectified`].
+pub fn rectified_over_surface(
+    img: &DynamicImage,
+    pose: &GimbalPose,
+    camera: &str,
+    options: RectifyOptions,
+    surface: &dyn Fn(f64, f64) -> Option<f32>,
+    spacing_m: f64,
+) -> Result<SurfaceView, EncoderError> {
+    if !(spacing_m.is_finite() && spacing_m > 0.0) {
+        return Err(rectify_error(RectifyError::BadFootprint));
+    }
+    let (rgb, view) = plan(img, pose, camera, options)?;
+    // The footprint and the camera's ground point, relative to the view centre.
+    let (ce, cn) = view.centre_offset_m();
+    let half = view.footprint_m() / 2.0;
+    let west = (-half).min(-ce) - spacing_m;
+    let east = half.max(-ce) + spacing_m;
+    let south = (-half).min(-cn) - spacing_m;
+    let north = half.max(-cn) + spacing_m;
+    let spacing = spacing_m.max((east - west).max(north - south) / (MAX_GRID_SIDE - 1) as f64);
+    let cols = ((east - west) / spacing).ceil() as usize + 1;
+    let rows = ((north - south) / spacing).ceil() as usize + 1;
+    let mut heights = Vec::with_capacity(cols * rows);
+    for r in 0..rows {
+        for c in 0..cols {
+            let h = surface(west + c as f64 * spacing, north - r as f64 * spacing);
+            heights.push(h.filter(|h| h.is_finite()).unwrap_or(f32::NAN));
+        }
+    }
+    let mut known: Vec<f32> = heights.iter().copied().filter(|h| h.is_finite()).collect();
+    if !known.is_empty() {
+        known.sort_by(f32::total_cmp);
+        let k = ((known.len() - 1) as f64 * GROUND_PERCENTILE / 100.0).round() as usize;
+        let ground = known[k];
+        for h in &mut heights {
+            *h -= ground;
+        }
+    }
+    let grid =
+        HeightGrid::new(&heights, cols, rows, (west, north), spacing).map_err(rectify_error)?;
+    let (bc, br) = grid.blocks();
+    let mut maxima = vec![0f32; bc * br];
+    grid.block_maxima(&mut maxima).map_err(rectify_error)?;
+    let grid = grid.with_block_maxima(&maxima).map_err(rectify_error)?;
+    let n = view.out_px() as usize;
+    let mut over = vec![0f32; n * n];
+    grid.heights_for(&view, &mut over).map_err(rectify_error)?;
+    let mut seen = vec![true; n * n];
+    grid.visibility(&view, &over, VISIBILITY_STRIDE, &mut seen)
+        .map_err(rectify_error)?;
+    let mut out = RgbImage::new(n as u32, n as u32);
+    view.warp_rgb8_over(rgb.as_raw(), rgb.width(), rgb.height(), &over, &mut out)
+        .map_err(rectify_error)?;
+    let hidden = fill_unseen(&mut out, &seen);
+    Ok(SurfaceView {
+        rgb: out,
+        view,
+        hidden,
+        seen,
+    })
+}
+
+/// Paints the pixels not `seen` (row-major, one per pixel) in the mean colour of the seen
+/// ones, and returns their share: a neutral patch carries no colour of what hid the ground.
+pub fn fill_unseen(rgb: &mut RgbImage, seen: &[bool]) -> f64 {
+    let shown = rgb.pixels().zip(seen).filter(|(_, &s)| s).count();
+    let mut sum = [0u64; 3];
+    for (px, _) in rgb.pixels().zip(seen).filter(|(_, &s)| s) {
+        for (acc, &v) in sum.iter_mut().zip(&px.0) {
+            *acc += v as u64;
+        }
+    }
+    let fill = image::Rgb(sum.map(|v| (v as f64 / shown.max(1) as f64).round() as u8));
+    let mut hidden = 0usize;
+    for (px, &s) in rgb.pixels_mut().zip(seen) {
+        if !s {
+            *px = fill;
+            hidden += 1;
+        }
+    }
+    hidden as f64 / (rgb.width() as f64 * rgb.height() as f64).max(1.0)
+}
+
 fn rectify_error(error: RectifyError) -> EncoderError {
     EncoderError::Rectify { path: None, error }
 }
@@ -417,6 +531,48 @@ mod tests {
             .write_to(&mut out, image::ImageFormat::Jpeg)
             .unwrap();
         out.into_inner()
+    }
+
+    #[test]
+    fn over_a_flat_or_absent_surface_the_view_is_the_ground_plane_one() {
+        let img = DynamicImage::ImageRgb8(RgbImage::from_fn(64, 48, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 5) as u8, ((x + y) * 2) as u8])
+        }));
+        let pose = GimbalPose {
+            pitch_deg: -60.0,
+            roll_deg: 0.0,
+            yaw_deg: 0.0,
+            agl_m: 50.0,
+        };
+        let opts = RectifyOptions::default();
+        let (plain, _) = rectified(&img, &pose, "hfov:60", opts).unwrap();
+        let level = |_: f64, _: f64| Some(12.5f32);
+        let none = |_: f64, _: f64| None;
+        for surface in [&level as &dyn Fn(f64, f64) -> Option<f32>, &none] {
+            let v = rectified_over_surface(&img, &pose, "hfov:60", opts, surface, 0.5).unwrap();
+            assert_eq!(v.rgb, plain);
+            assert_eq!(v.hidden, 0.0);
+            assert!(v.seen.iter().all(|&s| s));
+        }
+        // A 20 m block between the camera (29 m south of the view centre) and the centre
+        // hides the ground just north of it.
+        let block = |e: f64, n: f64| {
+            Some(if e.abs() < 5.0 && (-6.0..-2.0).contains(&n) {
+                20.0
+            } else {
+                0.0
+            })
+        };
+        let v = rectified_over_surface(&img, &pose, "hfov:60", opts, &block, 0.5).unwrap();
+        assert!(v.hidden > 0.01 && v.hidden < 0.5, "{}", v.hidden);
+        assert_ne!(v.rgb, plain);
+        assert_eq!(v.seen.len(), (plain.width() * plain.height()) as usize);
+        for bad in [0.0, -1.0, f64::NAN] {
+            assert!(matches!(
+                rectified_over_surface(&img, &pose, "hfov:60", opts, &block, bad),
+                Err(EncoderError::Rectify { .. })
+            ));
+        }
     }
 
     #[test]

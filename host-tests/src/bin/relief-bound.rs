@@ -12,6 +12,9 @@
 //!   query rectified over the heights (hidden points masked) placed at *that* tile and
 //!   compared with it: what a localizer with a DSM of its area could do.
 //!
+//! The pipeline's own version, over a DSM GeoTIFF with a ray march through it for the
+//! visibility, is `ceusp eval --dsm` (`ceusp_cli::eval::relief`).
+//!
 //! `cargo run --release -p host-tests --bin relief-bound -- DATASET SEED [STYLE] [K] [MODEL]`
 //! (the dataset rendered by `ceusp sim --seed SEED --style STYLE --oblique …`, default
 //! preset and origin; K defaults to 5, MODEL to the bundled f32 model).
@@ -27,7 +30,7 @@ use ceusp_sim::dataset::PoseTable;
 use ceusp_sim::render::{Hit, Scene, TileCache};
 use ceusp_sim::world::World;
 use ceusp_sim::{DatasetSpec, Preset};
-use image::{DynamicImage, Rgb, RgbImage};
+use image::{DynamicImage, RgbImage};
 
 type Error = Box<dyn std::error::Error + Send + Sync>;
 
@@ -79,21 +82,8 @@ impl Relief<'_> {
                 seen[(j * n + i) as usize] = self.sees(camera_at, [x, y, self.height(x, y)]);
             }
         }
-        let shown = seen.iter().filter(|&&s| s).count().max(1) as f64;
-        let mut mean = [0f64; 3];
-        for (px, _) in over.pixels().zip(&seen).filter(|(_, &s)| s) {
-            for c in 0..3 {
-                mean[c] += px[c] as f64 / shown;
-            }
-        }
-        let fill = Rgb(mean.map(|v| v.round() as u8));
         let mut masked = over.clone();
-        for (px, &s) in masked.pixels_mut().zip(&seen) {
-            if !s {
-                *px = fill;
-            }
-        }
-        let hidden = 1.0 - seen.iter().filter(|&&s| s).count() as f64 / seen.len() as f64;
+        let hidden = preprocess::fill_unseen(&mut masked, &seen);
         Ok((over, masked, hidden))
     }
 }

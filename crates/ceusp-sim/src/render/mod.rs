@@ -24,6 +24,7 @@ mod mosaic;
 mod raycast;
 mod satellite;
 mod shading;
+mod surface;
 mod tiles;
 
 use super::appearance::Epoch;
@@ -33,6 +34,7 @@ pub use drone::{drone_rect, drone_view, drone_view_with, view_rect, FarField};
 pub use mosaic::Mosaic;
 pub use raycast::Hit;
 pub use satellite::{satellite_rect, satellite_view};
+pub use surface::SurfaceModel;
 pub use tiles::{render_tile, Tile, TileCache, TileKey};
 
 /// Orthophoto parameters.
