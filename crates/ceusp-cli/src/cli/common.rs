@@ -212,3 +212,58 @@ impl PoseArgs {
         Ok((poses, options))
     }
 }
+
+/// `--dsm` / `--rerank` / `--flat-weight`, shared by `ceusp eval`, `locate` and `fly`
+/// (frames with a gimbal attitude).
+#[derive(Clone, Debug, clap::Args)]
+pub struct SurfaceArgs {
+    /// Surface model of the area (a single-band GeoTIFF of heights in metres, any EPSG
+    /// CRS): each posed frame's best flat-ground candidates are scored again with the
+    /// frame rectified over the heights at each, the ground it could not see masked.
+    #[arg(long)]
+    pub dsm: Option<std::path::PathBuf>,
+    /// Candidates re-scored over the surface model per frame.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=256))]
+    pub rerank: u32,
+    /// Each re-scored candidate ranks by the mean of its surface score and its flat-ground
+    /// score, the latter with this weight (0: the surface score alone).
+    #[arg(long, default_value_t = 1.0, value_parser = num::non_negative)]
+    pub flat_weight: f64,
+    /// Also try each candidate placed this many metres off its tile centre (a 3 × 3
+    /// grid, 9 encodes per candidate), keeping its best score: for tables whose tiles lie
+    /// farther apart than a few metres.
+    #[arg(long, default_value_t = 0.0, value_parser = num::non_negative)]
+    pub dsm_search_m: f64,
+}
+
+impl SurfaceArgs {
+    /// The surface model, if one was given; `posed` says whether the frames have gimbal
+    /// poses, without which there is nothing to re-rank.
+    pub fn load(
+        &self,
+        posed: bool,
+    ) -> Result<Option<ceusp_cli::imagery::Dsm>, Box<dyn std::error::Error>> {
+        match &self.dsm {
+            Some(_) if !posed => Err("--dsm re-ranks posed frames: give their poses \
+                 (--pose pose.csv, or a flight log with the gimbal attitude)"
+                .into()),
+            Some(p) => Ok(Some(ceusp_cli::imagery::Dsm::open(p)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The re-rank over `dsm` these arguments ask for, at most `max_k` candidates.
+    pub fn rerank<'a>(
+        &self,
+        dsm: &'a ceusp_cli::imagery::Dsm,
+        max_k: usize,
+    ) -> ceusp_cli::eval::relief::SurfaceRerank<'a> {
+        ceusp_cli::eval::relief::SurfaceRerank {
+            dsm,
+            top_k: (self.rerank as usize).min(max_k),
+            flat_weight: self.flat_weight as f32,
+            search_m: self.dsm_search_m,
+            misplace_m: 0.0,
+        }
+    }
+}

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use ceusp_cli::eval::relief::SurfaceRerank;
 use ceusp_cli::eval::{self, PadKind, Scores, Shift, Split, TableCodec, SHIFT_PX};
 use ceusp_encoder::preprocess::RectifyOptions;
 use ceusp_encoder::Encoder;
@@ -10,7 +11,9 @@ use ceusp_sim::dataset::PoseTable;
 use clap::Args;
 use serde::Serialize;
 
-use super::common::{bundled, hex, open_encoder, sha256_file, PoseArgs, BUNDLED_F32, BUNDLED_INT8};
+use super::common::{
+    bundled, hex, open_encoder, sha256_file, PoseArgs, SurfaceArgs, BUNDLED_F32, BUNDLED_INT8,
+};
 use super::progress::bar;
 
 /// `ceusp eval --dataset DIR [--model F32] [--model-int8 Q8] [--codec …]`.
@@ -40,6 +43,14 @@ pub struct EvalArgs {
     /// Rectify the queries from their gimbal poses first.
     #[command(flatten)]
     pub pose: PoseArgs,
+    /// Re-rank over a surface model (adds a row per model).
+    #[command(flatten)]
+    pub surface: SurfaceArgs,
+    /// With `--dsm`: measure what a misplaced surface costs, each candidate's surface
+    /// model placed this many metres off its tile centre (a table's tile spacing leaves
+    /// up to half of it between a frame's true centre and the nearest tile).
+    #[arg(long, default_value_t = 0.0, value_parser = super::common::num::non_negative, requires = "dsm")]
+    pub dsm_misplace_m: f64,
     /// Score the queries that have a gallery tile of their location and report the rest
     /// (without it, an incomplete gallery is an error).
     #[arg(long)]
@@ -280,6 +291,38 @@ pub fn evaluate(
             });
             let name = format!("{precision} model · {} table", codec.name());
             configs.push(eval::score(&name, &split, &eval::rank_table(&image, q)?));
+            eprintln!(
+                "  {name}: R@1 {:.4} ({:.0} s)",
+                configs[configs.len() - 1].r1(),
+                t0.elapsed().as_secs_f64()
+            );
+        }
+    }
+    if let (Some(dsm), Some(poses)) = (args.surface.load(poses.is_some())?, poses.as_ref()) {
+        let rerank = SurfaceRerank {
+            misplace_m: args.dsm_misplace_m,
+            ..args.surface.rerank(&dsm, usize::MAX)
+        };
+        for (precision, enc, _, q, g) in &descriptors {
+            let pb = bar(split.queries.len(), &format!("{precision} dsm"));
+            let ranking = rerank.rerank_exact(enc, &split, (poses, options), q, g, &|n| {
+                pb.set_position(n as u64)
+            })?;
+            pb.finish_and_clear();
+            let mut name = format!(
+                "{precision} model · f32 descriptors · top {} re-ranked over the DSM",
+                rerank.top_k
+            );
+            if rerank.flat_weight != 1.0 {
+                name += &format!(" (flat weight {})", rerank.flat_weight);
+            }
+            if rerank.search_m > 0.0 {
+                name += &format!(", placements ±{} m", rerank.search_m);
+            }
+            if rerank.misplace_m > 0.0 {
+                name += &format!(" placed {} m off", rerank.misplace_m);
+            }
+            configs.push(eval::score(&name, &split, &ranking));
             eprintln!(
                 "  {name}: R@1 {:.4} ({:.0} s)",
                 configs[configs.len() - 1].r1(),

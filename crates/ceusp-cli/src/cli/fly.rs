@@ -14,7 +14,7 @@ use ceusp_encoder::preprocess::RectifyOptions;
 use clap::Args;
 use plotters::prelude::*;
 
-use super::common::{num, open_encoder, ModelTableArgs};
+use super::common::{num, open_encoder, ModelTableArgs, SurfaceArgs};
 use super::progress::bar;
 
 /// `ceusp fly --model M --table T --flight DIR [--out DIR]`.
@@ -83,6 +83,9 @@ pub struct FlyArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
+    /// Re-rank each posed frame's candidates over a surface model (at most 16).
+    #[command(flatten)]
+    pub surface: SurfaceArgs,
     /// The model/table check.
     #[command(flatten)]
     pub model_table: ModelTableArgs,
@@ -151,7 +154,21 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
         pb.set_position(n as u64)
     })?;
     pb.finish_and_clear();
-    let run = flight::fly(&table, &frames, &d, &opts)?;
+    let dsm = args.surface.load(rectified)?;
+    let run = match &dsm {
+        Some(dsm) => {
+            let surface = flight::FlightSurface {
+                rerank: args.surface.rerank(dsm, flight::TOP_K),
+                encoder: &encoder,
+                options: RectifyOptions {
+                    footprint_m: args.footprint_m,
+                    out_px: None,
+                },
+            };
+            flight::fly_over_surface(&table, &frames, &d, &opts, &surface)?
+        }
+        None => flight::fly(&table, &frames, &d, &opts)?,
+    };
     let summary = flight::summarize(&run, &opts);
     let out = args.out.clone().unwrap_or_else(|| args.flight.clone());
     ceusp_cli::fsio::create_dir_all(&out)?;
@@ -165,6 +182,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     json["min_confidence"] = serde_json::json!(opts.tracker.min_confidence);
     json["model_matches_table"] = serde_json::json!(matches_table);
     json["rectified"] = serde_json::json!(rectified);
+    json["dsm_rerank"] = serde_json::json!(dsm.as_ref().map(|_| args.surface.rerank));
     if let Some((s, r)) = &recovery {
         json["segment"] = serde_json::json!([s.start, s.end]);
         json["segment_blurred"] = serde_json::json!(args.blur_segment);

@@ -8,7 +8,7 @@ use ceusp_edge::search::{top_k, TopK};
 use ceusp_edge::table::TableView;
 use clap::Args;
 
-use super::common::{open_encoder, ModelTableArgs, PoseArgs};
+use super::common::{open_encoder, ModelTableArgs, PoseArgs, SurfaceArgs};
 
 /// Candidates the localizer sees per frame.
 const K: usize = 16;
@@ -35,6 +35,9 @@ pub struct LocateArgs {
     /// matched ground point and the drone.
     #[command(flatten)]
     pub pose: PoseArgs,
+    /// Re-rank the candidates over a surface model (at most 16 per frame).
+    #[command(flatten)]
+    pub surface: SurfaceArgs,
     /// The model/table check.
     #[command(flatten)]
     pub model_table: ModelTableArgs,
@@ -47,6 +50,8 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
     let matches_table = args.model_table.check(&args.model, &args.table, &table)?;
     let (poses, options) = args.pose.load()?;
     let encoder = open_encoder(&args.model, args.size)?;
+    let dsm = args.surface.load(poses.is_some())?;
+    let rerank = dsm.as_ref().map(|dsm| args.surface.rerank(dsm, K));
     let localizer = Localizer::default();
     let mut failures = 0;
     for path in &args.images {
@@ -62,16 +67,24 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                 match row {
                     Some(pose) => encoder
                         .encode_posed(path, &pose.pose, &pose.camera, options)
-                        .map(|(d, view)| (d, Some(view)))
+                        .map(|(d, view)| (d, Some((view, pose))))
                         .map_err(|e| e.to_string()),
                     None => Err("no row for this frame in the pose file".to_string()),
                 }
             }
         };
-        let result = encoded.and_then(|(d, view)| {
+        let result = encoded.and_then(|(d, posed)| {
             let (codes, scale) = eval::query_code(&table, &d).map_err(|e| e.to_string())?;
             let q = ceusp_edge::descriptor::Query::new(&codes, scale).map_err(|e| e.to_string())?;
-            let top: TopK<K> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
+            let mut top: TopK<K> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
+            if let (Some(rerank), Some((_, pose))) = (&rerank, &posed) {
+                let img = ceusp_encoder::preprocess::load_frame(path).map_err(|e| e.to_string())?;
+                let posed = (&pose.pose, pose.camera.as_str(), options);
+                top = rerank
+                    .rescore_matches(&encoder, &table, &img, posed, &top, &mut Vec::new())
+                    .map_err(|e| e.to_string())?;
+            }
+            let view = posed.map(|(v, _)| v);
             let fix = localizer.fix(&top).map_err(|e| e.to_string())?;
             // The match is the ground seen at the image centre; the drone is offset
             // from it by the camera's tilt.

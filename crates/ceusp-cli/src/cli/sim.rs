@@ -118,6 +118,11 @@ pub struct SimArgs {
     /// oblique frames.
     #[arg(long)]
     pub flat_ground: bool,
+    /// Also write `dsm.tif`: the world's surface model (first surface from above: ground,
+    /// roofs, crowns; metres above the ground plane, float GeoTIFF in EPSG:4326) at this
+    /// many metres per pixel, for `ceusp eval --dsm` / `ceusp locate --dsm`.
+    #[arg(long, value_parser = num::positive)]
+    pub dsm: Option<f64>,
     /// Another mode.
     #[command(subcommand)]
     pub mode: Option<SimMode>,
@@ -169,6 +174,10 @@ pub struct FlightArgs {
     /// Skip the tile grid (frames and trajectory only).
     #[arg(long)]
     pub no_tiles: bool,
+    /// Also write `dsm.tif`, the world's surface model at this many metres per pixel
+    /// (as `ceusp sim --dsm`), for `ceusp fly --dsm`.
+    #[arg(long, value_parser = num::positive)]
+    pub dsm: Option<f64>,
 }
 
 fn parse_oblique(s: &str) -> Result<(f64, f64), String> {
@@ -231,7 +240,11 @@ pub fn run(args: SimArgs) -> Result<(), Box<dyn std::error::Error>> {
     );
     let pb = bar(spec.train + spec.test, "locations");
     let report = fsio::replace_dir(&out, Some(args.force), |dir| {
-        generate_dataset(&spec, dir, &|done, _| pb.set_position(done as u64))
+        let report = generate_dataset(&spec, dir, &|done, _| pb.set_position(done as u64))?;
+        if let Some(spacing) = args.dsm {
+            ceusp_cli::imagery::write_sim_dsm(&spec, spacing, &dir.join("dsm.tif"))?;
+        }
+        Ok::<_, Box<dyn std::error::Error>>(report)
     })?;
     pb.finish();
     println!(
@@ -271,6 +284,9 @@ fn run_flight(args: FlightArgs) -> Result<(), Box<dyn std::error::Error>> {
     let (report, tiles) = fsio::replace_dir(&args.out, Some(args.force), |dir| {
         let report = render_flight(&spec, &flight, dir, &|done, _| pb.set_position(done as u64))?;
         pb.finish();
+        if let Some(spacing) = args.dsm {
+            ceusp_cli::imagery::write_sim_dsm(&spec, spacing, &dir.join("dsm.tif"))?;
+        }
         let tiles = if args.no_tiles {
             None
         } else {

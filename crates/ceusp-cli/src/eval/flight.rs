@@ -335,12 +335,45 @@ impl FrameResult {
     }
 }
 
+/// A surface model to re-rank each posed frame's candidates over
+/// ([`super::relief`]), with the encoder and rectification the frames went through.
+pub struct FlightSurface<'a> {
+    /// The re-rank.
+    pub rerank: super::relief::SurfaceRerank<'a>,
+    /// The encoder the descriptors came from.
+    pub encoder: &'a Encoder,
+    /// The frames' rectification options.
+    pub options: RectifyOptions,
+}
+
 /// Localizes every frame alone and through the tracker (see the module docs).
 pub fn fly(
     table_image: &[u8],
     frames: &[FlightFrame],
     encoded: &[EncodedFrame],
     opts: &FlyOptions,
+) -> Result<Vec<FrameResult>, EvalError> {
+    fly_with(table_image, frames, encoded, opts, None)
+}
+
+/// [`fly`] with each posed frame's candidates (all-table and windowed) re-ranked over a
+/// surface model first.
+pub fn fly_over_surface(
+    table_image: &[u8],
+    frames: &[FlightFrame],
+    encoded: &[EncodedFrame],
+    opts: &FlyOptions,
+    surface: &FlightSurface<'_>,
+) -> Result<Vec<FrameResult>, EvalError> {
+    fly_with(table_image, frames, encoded, opts, Some(surface))
+}
+
+fn fly_with(
+    table_image: &[u8],
+    frames: &[FlightFrame],
+    encoded: &[EncodedFrame],
+    opts: &FlyOptions,
+    surface: Option<&FlightSurface<'_>>,
 ) -> Result<Vec<FrameResult>, EvalError> {
     if frames.len() != encoded.len() {
         return Err(EvalError::BadInput(format!(
@@ -392,7 +425,30 @@ pub fn fly(
             ..fix
         };
         let q = QueryBuf::prepare(&table, &e.descriptor)?;
-        let full: TopK<TOP_K> = top_k(&table, &q.as_query(), None)?;
+        // Over a surface model: each candidate scored again with the frame placed on it
+        // (one encode per candidate, shared by both searches).
+        let posed = surface
+            .zip(f.pose.as_ref())
+            .filter(|_| e.ground_offset_m.is_some());
+        let img = match posed {
+            Some(_) => Some(preprocess::load_frame(&f.path)?),
+            None => None,
+        };
+        let mut scored = Vec::new();
+        let mut rerank = |top: TopK<TOP_K>| -> Result<TopK<TOP_K>, EvalError> {
+            match (posed, &img) {
+                (Some((s, p)), Some(img)) => s.rerank.rescore_matches(
+                    s.encoder,
+                    &table,
+                    img,
+                    (&p.pose, p.camera.as_str(), s.options),
+                    &top,
+                    &mut scored,
+                ),
+                _ => Ok(top),
+            }
+        };
+        let full: TopK<TOP_K> = rerank(top_k(&table, &q.as_query(), None)?)?;
         let raw = opts.localizer.fix(&full).ok().map(to_drone);
         tracker.predict(f.time_s, odometry)?;
         let window = tracker.search_window();
@@ -403,7 +459,7 @@ pub fn fly(
                     centre: offset(w.centre, ground),
                     ..w
                 };
-                let top: TopK<TOP_K> = top_k(&table, &q.as_query(), Some(&on_ground))?;
+                let top: TopK<TOP_K> = rerank(top_k(&table, &q.as_query(), Some(&on_ground))?)?;
                 opts.localizer.fix(&top).ok().map(to_drone)
             }
         };

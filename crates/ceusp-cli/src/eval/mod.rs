@@ -20,6 +20,7 @@
 //! ```
 
 pub mod flight;
+pub mod relief;
 mod shift;
 mod split;
 

@@ -330,7 +330,7 @@ impl GeoTiff {
     }
 }
 
-fn f64_tag(
+pub(super) fn f64_tag(
     d: &mut Decoder<BufReader<File>>,
     tag: Tag,
 ) -> Result<Option<Vec<f64>>, tiff::TiffError> {

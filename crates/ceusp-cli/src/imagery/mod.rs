@@ -12,6 +12,7 @@
 mod build;
 mod crop;
 mod crs;
+mod dsm;
 mod error;
 mod geotiff;
 mod grid;
@@ -23,6 +24,7 @@ mod xyz;
 pub use build::{build_descriptors, crop_file, Checkpoint, ImageryOutcome, Skipped};
 pub use crop::{cut_crop, Crop};
 pub use crs::Crs;
+pub use dsm::{write_dsm, write_sim_dsm, Dsm, SurfaceAt};
 pub use error::ImageryError;
 pub use geotiff::{GeoTiff, GeoTiffTags};
 pub use grid::{plan_grid, Area, GridPlan, PlannedTile};
