@@ -50,10 +50,10 @@ pub struct Rescored {
 pub type Posed<'p> = (&'p GimbalPose, &'p str, RectifyOptions);
 
 /// Compares a frame's descriptor with candidate `index`: its score.
-pub type ScoreFn<'s> = dyn Fn(u32, &[f32]) -> Result<f32, EvalError> + 's;
+pub type ScoreFn<'s> = dyn Fn(u32, &[f32]) -> Result<f32, EvalError> + Sync + 's;
 
 /// A placement's descriptor → its score and what goes with it.
-type PlacementScore<'s, T> = dyn FnMut(&[f32]) -> Result<(f32, T), EvalError> + 's;
+type PlacementScore<'s, T> = dyn Fn(&[f32]) -> Result<(f32, T), EvalError> + Sync + 's;
 
 /// A frame's posed rectification over a DSM.
 pub struct SurfaceRerank<'a> {
@@ -99,7 +99,7 @@ impl SurfaceRerank<'_> {
         img: &DynamicImage,
         posed: Posed<'_>,
         place: GeoPoint,
-        score: &mut PlacementScore<'_, T>,
+        score: &PlacementScore<'_, T>,
     ) -> Result<(f32, f64, T), EvalError> {
         let (d, hidden) = self.encode_at(encoder, img, posed, place)?;
         let (s, extra) = score(&d)?;
@@ -143,7 +143,7 @@ impl SurfaceRerank<'_> {
         let mut out = Vec::with_capacity(candidates.len());
         for c in candidates {
             let (surface_score, hidden, ()) =
-                self.best_placement(encoder, img, posed, c.place, &mut |d| {
+                self.best_placement(encoder, img, posed, c.place, &|d| {
                     Ok((score(c.index, d)?, ()))
                 })?;
             out.push(Rescored {
@@ -173,31 +173,38 @@ impl SurfaceRerank<'_> {
         seen: &mut Vec<(Rescored, i32)>,
     ) -> Result<TopK<K>, EvalError> {
         let k = self.top_k.min(top.len());
-        for m in &top[..k] {
-            if seen.iter().any(|(r, _)| r.index == m.index) {
-                continue;
-            }
-            let entry = table
-                .entry(m.index as usize)
-                .ok_or_else(|| EvalError::BadInput(format!("no table entry {}", m.index)))?;
-            let (surface_score, hidden, dot) =
-                self.best_placement(encoder, img, posed, m.position, &mut |d| {
-                    let (codes, scale) = super::query_code(table, d)?;
-                    let dot = dot_i8(&codes, entry.codes)
-                        .map_err(|e| EvalError::BadInput(e.to_string()))?;
-                    Ok((dot as f32 * entry.scale * scale, dot))
-                })?;
-            let score = (surface_score + self.flat_weight * m.score) / (1.0 + self.flat_weight);
-            seen.push((
-                Rescored {
-                    index: m.index,
-                    surface_score,
-                    score,
-                    hidden,
-                },
-                dot,
-            ));
-        }
+        let new: Vec<&Match> = top[..k]
+            .iter()
+            .filter(|m| !seen.iter().any(|(r, _)| r.index == m.index))
+            .collect();
+        // The candidates in parallel (a flight's frames come one at a time).
+        let scored: Vec<(Rescored, i32)> = new
+            .par_iter()
+            .map(|m| {
+                let entry = table
+                    .entry(m.index as usize)
+                    .ok_or_else(|| EvalError::BadInput(format!("no table entry {}", m.index)))?;
+                let (surface_score, hidden, dot) =
+                    self.best_placement(encoder, img, posed, m.position, &|d| {
+                        let (codes, scale) = super::query_code(table, d)?;
+                        let dot = dot_i8(&codes, entry.codes)
+                            .map_err(|e| EvalError::BadInput(e.to_string()))?;
+                        Ok((dot as f32 * entry.scale * scale, dot))
+                    })?;
+                let score =
+                    (surface_score + self.flat_weight * m.score) / (1.0 + self.flat_weight);
+                Ok((
+                    Rescored {
+                        index: m.index,
+                        surface_score,
+                        score,
+                        hidden,
+                    },
+                    dot,
+                ))
+            })
+            .collect::<Result<_, EvalError>>()?;
+        seen.extend(scored);
         let mut out: Vec<Match> = top[..k]
             .iter()
             .filter_map(|m| {
