@@ -126,7 +126,7 @@ proptest! {
         point in (wild(), wild(), wild()),
     ) {
         use ceusp_edge::rectify::HeightGrid;
-        let rows = if cols == 0 { 0 } else { heights.len() / cols };
+        let rows = heights.len().checked_div(cols).unwrap_or(0);
         let heights = &heights[..cols * rows];
         if let Ok(g) = HeightGrid::new(heights, cols, rows, corner, spacing) {
             let _ = g.height_at(point.0, point.1);

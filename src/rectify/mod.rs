@@ -51,7 +51,7 @@ mod relief;
 pub use camera::CameraModel;
 pub use ground::GroundView;
 pub use pose::GimbalPose;
-pub use relief::{HeightGrid, OCCLUSION_TOLERANCE_M};
+pub use relief::{bilinear, HeightGrid, OCCLUSION_TOLERANCE_M};
 
 /// Every ray used must point at least this far below the horizon, degrees.
 pub const MIN_DEPRESSION_DEG: f64 = 1.0;

@@ -23,6 +23,35 @@ const MAX_MARCH_STEPS: f64 = 65_536.0;
 /// ([`HeightGrid::with_block_maxima`]).
 pub const BLOCK_NODES: usize = 8;
 
+/// Bilinear interpolation of a row-major `cols`×`rows` grid at node coordinates (x, y)
+/// (node (c, r) at x = c, y = r): `None` outside the grid, for a grid under 2 × 2 or a
+/// short `values`, or where a non-finite node has weight.
+pub fn bilinear(values: &[f32], cols: usize, rows: usize, x: f64, y: f64) -> Option<f64> {
+    if cols < 2 || rows < 2 {
+        return None;
+    }
+    let (xmax, ymax) = ((cols - 1) as f64, (rows - 1) as f64);
+    if !(x >= 0.0 && x <= xmax && y >= 0.0 && y <= ymax) {
+        return None;
+    }
+    // In range, so the casts are exact.
+    let c = (x as usize).min(cols - 2);
+    let r = (y as usize).min(rows - 2);
+    let (fx, fy) = (x - c as f64, y - r as f64);
+    let mut h = 0.0;
+    for (dc, dr, w) in [
+        (0, 0, (1.0 - fx) * (1.0 - fy)),
+        (1, 0, fx * (1.0 - fy)),
+        (0, 1, (1.0 - fx) * fy),
+        (1, 1, fx * fy),
+    ] {
+        if w > 0.0 {
+            h += w * *values.get((r + dr) * cols + c + dc)? as f64;
+        }
+    }
+    h.is_finite().then_some(h)
+}
+
 /// A north-up grid of surface heights: node (c, r) is at east `west_m + c·spacing_m`,
 /// north `north_m − r·spacing_m`, its height `heights[r·cols + c]` (NaN: unknown).
 #[derive(Clone, Copy, Debug)]
@@ -174,26 +203,7 @@ impl<'a> HeightGrid<'a> {
     pub fn height_at(&self, east_m: f64, north_m: f64) -> Option<f64> {
         let x = (east_m - self.west_m) / self.spacing_m;
         let y = (self.north_m - north_m) / self.spacing_m;
-        let (xmax, ymax) = ((self.cols - 1) as f64, (self.rows - 1) as f64);
-        if !(x >= 0.0 && x <= xmax && y >= 0.0 && y <= ymax) {
-            return None;
-        }
-        // In range, so the casts are exact and the indices inside the grid.
-        let c = (x as usize).min(self.cols - 2);
-        let r = (y as usize).min(self.rows - 2);
-        let (fx, fy) = (x - c as f64, y - r as f64);
-        let mut h = 0.0;
-        for (dc, dr, w) in [
-            (0, 0, (1.0 - fx) * (1.0 - fy)),
-            (1, 0, fx * (1.0 - fy)),
-            (0, 1, (1.0 - fx) * fy),
-            (1, 1, fx * fy),
-        ] {
-            if w > 0.0 {
-                h += w * *self.heights.get((r + dr) * self.cols + c + dc)? as f64;
-            }
-        }
-        h.is_finite().then_some(h)
+        bilinear(self.heights, self.cols, self.rows, x, y)
     }
 
     /// Whether the straight line from the surface point `p` to the camera at `camera`

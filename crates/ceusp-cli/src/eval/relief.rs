@@ -191,8 +191,7 @@ impl SurfaceRerank<'_> {
                             .map_err(|e| EvalError::BadInput(e.to_string()))?;
                         Ok((dot as f32 * entry.scale * scale, dot))
                     })?;
-                let score =
-                    (surface_score + self.flat_weight * m.score) / (1.0 + self.flat_weight);
+                let score = (surface_score + self.flat_weight * m.score) / (1.0 + self.flat_weight);
                 Ok((
                     Rescored {
                         index: m.index,

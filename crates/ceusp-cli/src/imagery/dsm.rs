@@ -4,18 +4,16 @@
 //! Samples may be 32/64-bit float or 8/16/32-bit integers (metres); the GDAL nodata value
 //! and non-finite samples are unknown heights. Any EPSG CRS the orthophoto reader takes.
 
-use std::fs::File;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use ceusp_edge::geo::{GeoPoint, LocalFrame, LocalPoint};
-use tiff::decoder::{Decoder, DecodingResult, Limits};
+use tiff::decoder::DecodingResult;
 use tiff::encoder::{colortype, TiffEncoder};
 use tiff::tags::Tag;
 
-use super::geotiff::f64_tag;
+use super::geotiff::{gdal_nodata, open_georeferenced};
 use super::source::{Affine, Georef, PixelRect};
-use super::{GeoTiffTags, ImageryError};
+use super::ImageryError;
 
 /// Offset used to linearise the CRS about a place, metres: over a view's few hundred
 /// metres a projection is affine to far below a DSM cell.
@@ -33,24 +31,11 @@ pub struct Dsm {
 impl Dsm {
     /// Reads a single-band GeoTIFF of heights.
     pub fn open(path: &Path) -> Result<Dsm, ImageryError> {
-        let file = File::open(path).map_err(|e| ImageryError::io(path, e))?;
+        let (mut decoder, affine, crs) = open_georeferenced(path)?;
         let tiff = |e: tiff::TiffError| ImageryError::Tiff {
             path: path.to_path_buf(),
             reason: e.to_string(),
         };
-        let mut decoder = Decoder::new(BufReader::new(file))
-            .map_err(tiff)?
-            .with_limits(Limits::default());
-        let tags = GeoTiffTags {
-            pixel_scale: f64_tag(&mut decoder, Tag::ModelPixelScaleTag).map_err(tiff)?,
-            tiepoints: f64_tag(&mut decoder, Tag::ModelTiepointTag).map_err(tiff)?,
-            transformation: f64_tag(&mut decoder, Tag::ModelTransformationTag).map_err(tiff)?,
-            geokeys: decoder
-                .find_tag_unsigned_vec::<u16>(Tag::GeoKeyDirectoryTag)
-                .map_err(tiff)?,
-        };
-        let affine = tags.affine(path)?;
-        let crs = tags.crs(path)?;
         let unsupported = |reason: String| ImageryError::UnsupportedImage {
             path: path.to_path_buf(),
             reason,
@@ -64,15 +49,11 @@ impl Dsm {
                 "{samples} samples per pixel; a height model has one band"
             )));
         }
-        let nodata = match decoder.find_tag(Tag::GdalNodata).map_err(tiff)? {
-            Some(v) => {
-                let s = v.into_string().map_err(tiff)?;
-                let s = s.trim_end_matches('\0').trim().to_string();
-                Some(
-                    s.parse::<f64>()
-                        .map_err(|_| unsupported(format!("GDAL nodata {s:?} is not a number")))?,
-                )
-            }
+        let nodata = match gdal_nodata(&mut decoder).map_err(tiff)? {
+            Some(s) => Some(
+                s.parse::<f64>()
+                    .map_err(|_| unsupported(format!("GDAL nodata {s:?} is not a number")))?,
+            ),
             None => None,
         };
         let (w, h) = decoder.dimensions().map_err(tiff)?;
@@ -159,26 +140,8 @@ impl Dsm {
 
     /// Bilinear height between pixel centres at continuous pixel (x, y).
     fn at_pixel(&self, x: f64, y: f64) -> Option<f32> {
-        let (u, v) = (x - 0.5, y - 0.5);
-        let (wmax, hmax) = ((self.width - 1) as f64, (self.height - 1) as f64);
-        if !(u >= 0.0 && u <= wmax && v >= 0.0 && v <= hmax) {
-            return None;
-        }
-        let c = (u as usize).min(self.width.saturating_sub(2));
-        let r = (v as usize).min(self.height.saturating_sub(2));
-        let (fx, fy) = (u - c as f64, v - r as f64);
-        let mut h = 0.0;
-        for (dc, dr, w) in [
-            (0, 0, (1.0 - fx) * (1.0 - fy)),
-            (1, 0, fx * (1.0 - fy)),
-            (0, 1, (1.0 - fx) * fy),
-            (1, 1, fx * fy),
-        ] {
-            if w > 0.0 {
-                h += w * *self.heights.get((r + dr) * self.width + c + dc)? as f64;
-            }
-        }
-        h.is_finite().then_some(h as f32)
+        ceusp_edge::rectify::bilinear(&self.heights, self.width, self.height, x - 0.5, y - 0.5)
+            .map(|h| h as f32)
     }
 }
 
@@ -299,6 +262,7 @@ pub fn write_sim_dsm(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs::File;
 
     /// A 40 × 30 model at 1e-5° (~1.1 × 0.8 m) per pixel near 30° N: a 10 m block in the
     /// middle, one unknown pixel.

@@ -40,6 +40,18 @@ pub struct GeoTiffTags {
 }
 
 impl GeoTiffTags {
+    /// The tags of an open TIFF.
+    pub fn read<R: std::io::Read + std::io::Seek>(
+        decoder: &mut Decoder<R>,
+    ) -> Result<GeoTiffTags, tiff::TiffError> {
+        Ok(GeoTiffTags {
+            pixel_scale: f64_tag(decoder, Tag::ModelPixelScaleTag)?,
+            tiepoints: f64_tag(decoder, Tag::ModelTiepointTag)?,
+            transformation: f64_tag(decoder, Tag::ModelTransformationTag)?,
+            geokeys: decoder.find_tag_unsigned_vec::<u16>(Tag::GeoKeyDirectoryTag)?,
+        })
+    }
+
     /// The short-valued GeoKeys of the directory (`key → value`).
     fn keys(&self, path: &Path) -> Result<HashMap<u16, u16>, ImageryError> {
         let none = |reason: &str| ImageryError::NoGeoreference {
@@ -196,30 +208,35 @@ pub struct GeoTiff {
     budget_bytes: usize,
 }
 
+/// A TIFF opened for decoding, with the pixel → map transform and CRS of its GeoTIFF tags.
+pub(super) fn open_georeferenced(
+    path: &Path,
+) -> Result<(Decoder<BufReader<File>>, Affine, Crs), ImageryError> {
+    let file = File::open(path).map_err(|e| ImageryError::io(path, e))?;
+    let tiff = |e: tiff::TiffError| ImageryError::Tiff {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let mut decoder = Decoder::new(BufReader::new(file))
+        .map_err(tiff)?
+        .with_limits(Limits::default());
+    let tags = GeoTiffTags::read(&mut decoder).map_err(tiff)?;
+    let affine = tags.affine(path)?;
+    let crs = tags.crs(path)?;
+    Ok((decoder, affine, crs))
+}
+
 /// Decoded chunks kept, bytes: a few rows of crops of a strip- or tile-organised mosaic.
 const CACHE_BUDGET: usize = 256 << 20;
 
 impl GeoTiff {
     /// Opens `path` and reads its georeferencing (nothing else is decoded yet).
     pub fn open(path: &Path) -> Result<GeoTiff, ImageryError> {
-        let file = File::open(path).map_err(|e| ImageryError::io(path, e))?;
+        let (mut decoder, affine, crs) = open_georeferenced(path)?;
         let tiff = |e: tiff::TiffError| ImageryError::Tiff {
             path: path.to_path_buf(),
             reason: e.to_string(),
         };
-        let mut decoder = Decoder::new(BufReader::new(file))
-            .map_err(tiff)?
-            .with_limits(Limits::default());
-        let tags = GeoTiffTags {
-            pixel_scale: f64_tag(&mut decoder, Tag::ModelPixelScaleTag).map_err(tiff)?,
-            tiepoints: f64_tag(&mut decoder, Tag::ModelTiepointTag).map_err(tiff)?,
-            transformation: f64_tag(&mut decoder, Tag::ModelTransformationTag).map_err(tiff)?,
-            geokeys: decoder
-                .find_tag_unsigned_vec::<u16>(Tag::GeoKeyDirectoryTag)
-                .map_err(tiff)?,
-        };
-        let affine = tags.affine(path)?;
-        let crs = tags.crs(path)?;
         let unsupported = |reason: String| ImageryError::UnsupportedImage {
             path: path.to_path_buf(),
             reason,
@@ -244,19 +261,15 @@ impl GeoTiff {
                 "planar (separate) samples; rewrite it chunky".into(),
             ));
         }
-        let nodata = match decoder.find_tag(Tag::GdalNodata).map_err(tiff)? {
-            Some(v) => {
-                let s = v.into_string().map_err(tiff)?;
-                let s = s.trim_end_matches('\0').trim();
-                Some(
-                    s.parse::<f64>()
-                        .ok()
-                        .filter(|v| (0.0..=255.0).contains(v))
-                        .ok_or_else(|| {
-                            unsupported(format!("GDAL nodata {s:?} is not an 8-bit value"))
-                        })? as u8,
-                )
-            }
+        let nodata = match gdal_nodata(&mut decoder).map_err(tiff)? {
+            Some(s) => Some(
+                s.parse::<f64>()
+                    .ok()
+                    .filter(|v| (0.0..=255.0).contains(v))
+                    .ok_or_else(|| {
+                        unsupported(format!("GDAL nodata {s:?} is not an 8-bit value"))
+                    })? as u8,
+            ),
             None => None,
         };
         let (w, h) = decoder.dimensions().map_err(tiff)?;
@@ -330,11 +343,21 @@ impl GeoTiff {
     }
 }
 
-pub(super) fn f64_tag(
-    d: &mut Decoder<BufReader<File>>,
+fn f64_tag<R: std::io::Read + std::io::Seek>(
+    d: &mut Decoder<R>,
     tag: Tag,
 ) -> Result<Option<Vec<f64>>, tiff::TiffError> {
     d.find_tag(tag)?.map(|v| v.into_f64_vec()).transpose()
+}
+
+/// The GDAL nodata tag's text (trimmed), if any.
+pub(super) fn gdal_nodata<R: std::io::Read + std::io::Seek>(
+    d: &mut Decoder<R>,
+) -> Result<Option<String>, tiff::TiffError> {
+    Ok(match d.find_tag(Tag::GdalNodata)? {
+        Some(v) => Some(v.into_string()?.trim_end_matches('\0').trim().to_string()),
+        None => None,
+    })
 }
 
 impl Imagery for GeoTiff {
