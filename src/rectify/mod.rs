@@ -5,7 +5,10 @@
 //! So before encoding, the frame is resampled into a north-up nadir view of a ground
 //! square ([`GroundView`]), assuming flat ground at the gimbal's height above it. The
 //! matched point is then the ground point at the image centre, not the drone:
-//! [`GroundView::drone_position`] undoes that offset.
+//! [`GroundView::drone_position`] undoes that offset. Where a surface model of the area
+//! exists, [`HeightGrid`] holds it around a candidate place: the view is warped over its
+//! heights ([`GroundView::warp_rgb8_over`]) and the ground the camera could not see is
+//! found by line of sight ([`HeightGrid::visibility`]).
 //!
 //! ## Conventions (shared with the simulator's oblique renderer)
 //! - World frame ENU (x east, y north, z up), metres, origin at the drone's nadir ground
