@@ -159,3 +159,86 @@ fn rectify_copies_a_posed_dataset_and_refuses_to_overwrite() {
     assert!(!lenient_out.join(cols[0]).exists());
     let _ = fs::remove_dir_all(&base);
 }
+
+#[test]
+fn rectify_over_the_dsm_places_each_frame_at_its_location() {
+    let base = scratch("dsm");
+    let (obl, flat, over) = (base.join("obl"), base.join("flat"), base.join("over"));
+    let sim = ceusp(&[
+        "sim",
+        "--preset",
+        "tiny",
+        "--oblique",
+        "45..45",
+        "--any-heading",
+        "--dsm",
+        "1",
+        "--out",
+        obl.to_str().unwrap(),
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let dsm = obl.join("dsm.tif");
+    for (out, extra) in [(&flat, None), (&over, Some(dsm.to_str().unwrap()))] {
+        let mut args = vec![
+            "rectify",
+            "--dataset",
+            obl.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(d) = extra {
+            args.extend(["--dsm", d]);
+        }
+        let run = ceusp(&args);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    }
+    // Same tree; the posed frames differ where the surface is not flat, the rest is shared.
+    assert_eq!(files(&flat), files(&over));
+    let poses = fs::read_to_string(obl.join("pose.csv")).unwrap();
+    let posed: Vec<&str> = poses
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    let differ = posed
+        .iter()
+        .filter(|p| fs::read(flat.join(p)).unwrap() != fs::read(over.join(p)).unwrap())
+        .count();
+    assert!(
+        differ * 2 > posed.len(),
+        "{differ} of {} frames moved",
+        posed.len()
+    );
+    for rel in files(&flat)
+        .iter()
+        .filter(|r| !posed.iter().any(|p| Path::new(p) == r.as_path()))
+    {
+        assert_eq!(
+            fs::read(flat.join(rel)).unwrap(),
+            fs::read(over.join(rel)).unwrap()
+        );
+    }
+    // A DSM that is not one is refused before anything is written.
+    let bad_out = base.join("bad");
+    let bad = ceusp(&[
+        "rectify",
+        "--dataset",
+        obl.to_str().unwrap(),
+        "--out",
+        bad_out.to_str().unwrap(),
+        "--dsm",
+        obl.join("pose.csv").to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("pose.csv"));
+    assert!(!bad_out.exists());
+    let _ = fs::remove_dir_all(&base);
+}

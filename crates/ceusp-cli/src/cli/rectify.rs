@@ -1,9 +1,15 @@
 //! `ceusp rectify`: a copy of a posed dataset with every posed frame warped to the
 //! north-up nadir view the encoder sees, so training and fine-tuning use the exact warp
-//! of `ceusp eval --pose` and `ceusp locate --pose`.
+//! of `ceusp eval --pose` and `ceusp locate --pose`; with `--dsm`, over the surface
+//! model placed at each frame's labelled location (training frames for the re-rank's
+//! view, the hidden ground masked as `--dsm` masks it at run time).
 
+use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
+
+use ceusp_cli::imagery::Dsm;
+use ceusp_edge::geo::GeoPoint;
 
 use ceusp_encoder::preprocess::{self, RectifyOptions};
 use ceusp_encoder::EncoderError;
@@ -37,7 +43,14 @@ pub struct RectifyArgs {
     /// footprint beyond the ground) instead of stopping at the first; they are listed.
     #[arg(long)]
     pub skip_bad_poses: bool,
+    /// Rectify over this surface model (single-band height GeoTIFF) placed at each frame's
+    /// location from the dataset's GPS file (DenseUAV layout), hidden ground masked.
+    #[arg(long)]
+    pub dsm: Option<PathBuf>,
 }
+
+/// A surface model and where each drone frame's centre lies.
+type Placed<'a> = (&'a Dsm, &'a HashMap<PathBuf, GeoPoint>);
 
 /// What became of one file of the dataset.
 enum Outcome {
@@ -71,6 +84,20 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("--out {} lies inside the dataset", args.out.display()).into());
     }
 
+    let dsm = args.dsm.as_deref().map(Dsm::open).transpose()?;
+    let mut places = HashMap::new();
+    if dsm.is_some() {
+        let ds = ceusp_sim::dataset::DenseUav::open(&root)?;
+        for loc in ds.train_drone.iter().chain(&ds.query_drone) {
+            let p = ds
+                .position(&loc.id)
+                .ok_or_else(|| format!("location {} has no GPS row", loc.id))?;
+            for img in &loc.images {
+                places.insert(img.clone(), p);
+            }
+        }
+    }
+    let placed = dsm.as_ref().map(|d| (d, &places));
     let progress = bar(files.len(), "files");
     let skip = args.skip_bad_poses;
     // Into a staging directory, renamed to `--out` when complete (a non-empty `--out` is
@@ -88,6 +115,7 @@ pub fn run(mut args: RectifyArgs) -> Result<(), Box<dyn std::error::Error>> {
                     options,
                     args.quality,
                     skip,
+                    placed,
                 );
                 progress.inc(1);
                 r
@@ -140,6 +168,7 @@ fn copy_one(
     options: RectifyOptions,
     quality: u8,
     skip_bad_poses: bool,
+    placed: Option<Placed<'_>>,
 ) -> Result<Option<Outcome>, Box<dyn std::error::Error + Send + Sync>> {
     if src == pose_file {
         return Ok(None);
@@ -156,8 +185,26 @@ fn copy_one(
         return Ok(Some(Outcome::Linked));
     };
     let img = preprocess::load(src)?;
-    let view = match preprocess::rectified(&img, &pose.pose, &pose.camera, options) {
-        Ok((view, _)) => view,
+    let warped = match placed {
+        None => preprocess::rectified(&img, &pose.pose, &pose.camera, options).map(|v| v.0),
+        Some((dsm, places)) => {
+            let place = places.get(src).ok_or_else(|| {
+                format!(
+                    "{}: a posed frame with no location in the dataset",
+                    src.display()
+                )
+            })?;
+            ceusp_cli::eval::relief::rectified_at(
+                dsm,
+                &img,
+                (&pose.pose, pose.camera.as_str(), options),
+                *place,
+            )
+            .map(|v| v.rgb)
+        }
+    };
+    let view = match warped {
+        Ok(view) => view,
         Err(EncoderError::Rectify { error, .. }) if skip_bad_poses => {
             return Ok(Some(Outcome::Skipped(error.to_string())));
         }

@@ -55,6 +55,21 @@ pub type ScoreFn<'s> = dyn Fn(u32, &[f32]) -> Result<f32, EvalError> + Sync + 's
 /// A placement's descriptor → its score and what goes with it.
 type PlacementScore<'s, T> = dyn Fn(&[f32]) -> Result<(f32, T), EvalError> + Sync + 's;
 
+/// A posed frame rectified with its centre placed at `place` on `dsm`
+/// ([`preprocess::rectified_over_surface`] at the model's own resolution there; the
+/// ground plane where the model has no heights).
+pub fn rectified_at(
+    dsm: &Dsm,
+    img: &DynamicImage,
+    (pose, camera, options): Posed<'_>,
+    place: GeoPoint,
+) -> Result<preprocess::SurfaceView, ceusp_encoder::EncoderError> {
+    let at = dsm.around(place);
+    let spacing = at.as_ref().map_or(1.0, |a| a.spacing_m());
+    let surface = |e: f64, n: f64| at.as_ref().and_then(|a| a.height(e, n));
+    preprocess::rectified_over_surface(img, pose, camera, options, &surface, spacing)
+}
+
 /// A frame's posed rectification over a DSM.
 pub struct SurfaceRerank<'a> {
     /// The surface model.
@@ -84,10 +99,7 @@ impl SurfaceRerank<'_> {
         (pose, camera, options): Posed<'_>,
         place: GeoPoint,
     ) -> Result<(Vec<f32>, f64), EvalError> {
-        let at = self.dsm.around(place);
-        let spacing = at.as_ref().map_or(1.0, |a| a.spacing_m());
-        let surface = |e: f64, n: f64| at.as_ref().and_then(|a| a.height(e, n));
-        let v = preprocess::rectified_over_surface(img, pose, camera, options, &surface, spacing)?;
+        let v = rectified_at(self.dsm, img, (pose, camera, options), place)?;
         Ok((encoder.encode(&DynamicImage::ImageRgb8(v.rgb))?, v.hidden))
     }
 
