@@ -161,7 +161,7 @@ impl SurfaceRerank<'_> {
             out.push(Rescored {
                 index: c.index,
                 surface_score,
-                score: (surface_score + self.flat_weight * c.flat_score) / (1.0 + self.flat_weight),
+                score: self.fused(surface_score, c.flat_score),
                 hidden,
             });
         }
@@ -203,7 +203,7 @@ impl SurfaceRerank<'_> {
                             .map_err(|e| EvalError::BadInput(e.to_string()))?;
                         Ok((dot as f32 * entry.scale * scale, dot))
                     })?;
-                let score = (surface_score + self.flat_weight * m.score) / (1.0 + self.flat_weight);
+                let score = self.fused(surface_score, m.score);
                 Ok((
                     Rescored {
                         index: m.index,
@@ -230,6 +230,11 @@ impl SurfaceRerank<'_> {
         // Stable: equal scores keep the flat order.
         out.sort_by(|a, b| b.score.total_cmp(&a.score));
         Ok(out.into_iter().collect())
+    }
+
+    /// What a candidate ranks by: the weighted mean of its surface and flat scores.
+    fn fused(&self, surface_score: f32, flat_score: f32) -> f32 {
+        (surface_score + self.flat_weight * flat_score) / (1.0 + self.flat_weight)
     }
 
     /// `place` moved [`misplace_m`](Self::misplace_m) in a direction drawn from
