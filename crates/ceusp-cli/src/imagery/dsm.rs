@@ -32,10 +32,7 @@ impl Dsm {
     /// Reads a single-band GeoTIFF of heights.
     pub fn open(path: &Path) -> Result<Dsm, ImageryError> {
         let (mut decoder, affine, crs) = open_georeferenced(path)?;
-        let tiff = |e: tiff::TiffError| ImageryError::Tiff {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        };
+        let tiff = |e| ImageryError::tiff(path, e);
         let unsupported = |reason: String| ImageryError::UnsupportedImage {
             path: path.to_path_buf(),
             reason,

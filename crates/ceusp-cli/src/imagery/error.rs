@@ -186,6 +186,14 @@ impl From<ceusp_encoder::EncoderError> for ImageryError {
 }
 
 impl ImageryError {
+    /// A TIFF decoder's or encoder's error on `path`.
+    pub(crate) fn tiff(path: &std::path::Path, e: tiff::TiffError) -> Self {
+        ImageryError::Tiff {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        }
+    }
+
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
         ImageryError::Io {
             path: path.to_path_buf(),

@@ -213,10 +213,7 @@ pub(super) fn open_georeferenced(
     path: &Path,
 ) -> Result<(Decoder<BufReader<File>>, Affine, Crs), ImageryError> {
     let file = File::open(path).map_err(|e| ImageryError::io(path, e))?;
-    let tiff = |e: tiff::TiffError| ImageryError::Tiff {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    };
+    let tiff = |e| ImageryError::tiff(path, e);
     let mut decoder = Decoder::new(BufReader::new(file))
         .map_err(tiff)?
         .with_limits(Limits::default());
@@ -233,10 +230,7 @@ impl GeoTiff {
     /// Opens `path` and reads its georeferencing (nothing else is decoded yet).
     pub fn open(path: &Path) -> Result<GeoTiff, ImageryError> {
         let (mut decoder, affine, crs) = open_georeferenced(path)?;
-        let tiff = |e: tiff::TiffError| ImageryError::Tiff {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        };
+        let tiff = |e| ImageryError::tiff(path, e);
         let unsupported = |reason: String| ImageryError::UnsupportedImage {
             path: path.to_path_buf(),
             reason,
