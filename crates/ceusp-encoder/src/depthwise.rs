@@ -3,9 +3,11 @@
 //! [`super::rewrite::native_depthwise`] puts in place of tract's.
 //!
 //! tract's `DepthWiseConv` is generic Rust compiled for the build's baseline (SSE2 on
-//! x86-64): measured 12–17 ns per output element channel-last, 5–44 channel-first. This
-//! op runs [`kernel::nhwc`], vectorised for the CPU it finds (about 2 ns per element on
-//! AVX-512), and takes either layout: a channel-first map is transposed in and out.
+//! x86-64). This op takes either layout and runs one of two kernels, each vectorised for
+//! the CPU it finds: [`planar::plane`] channel by channel on channel-first maps wide
+//! enough for its row blocks (EfficientNet-Lite's 112² to 28²), and [`kernel::nhwc`],
+//! vectorised over channels, on the rest; a narrow channel-first map is transposed in and
+//! out for it. Both sum in the same order, so the choice never changes a bit.
 //! The weights are constants of the graph, baked into the op tap-major when it is built.
 //!
 //! The sums run in tract's order (the bias, then the taps row by row). With fused
@@ -26,6 +28,8 @@
 pub mod ends;
 #[allow(unsafe_code)]
 pub mod kernel;
+#[allow(unsafe_code)]
+pub mod planar;
 
 use std::cell::RefCell;
 
@@ -58,6 +62,10 @@ pub struct NativeDepthwise {
     pub output_clip: Option<Clip>,
     /// The clip folded in front, when the input is float.
     pub input_clip: Option<Clip>,
+    /// Whether a channel-first map that suits it runs plane by plane ([`Self::planar`]).
+    pub planes: bool,
+    /// Whether every weight is finite (a condition of [`Self::planar`]).
+    finite: bool,
     /// `[kh·kw, C]`, tap-major.
     weights: Arc<Tensor>,
     /// `[C]`.
@@ -88,6 +96,8 @@ impl NativeDepthwise {
             output_i8: None,
             output_clip: None,
             input_clip: None,
+            planes: true,
+            finite: weights.iter().all(|w| w.is_finite()),
             weights: Arc::new(tensor1(&weights)),
             bias: Arc::new(tensor1(&bias)),
         })
@@ -105,6 +115,15 @@ impl NativeDepthwise {
     pub fn unfused(self) -> NativeDepthwise {
         NativeDepthwise {
             fused: false,
+            ..self
+        }
+    }
+
+    /// The same op always channel-last: a channel-first map transposed in and out (to
+    /// measure what [`planar`] buys).
+    pub fn channel_last_only(self) -> NativeDepthwise {
+        NativeDepthwise {
+            planes: false,
             ..self
         }
     }
@@ -183,9 +202,10 @@ impl Op for NativeDepthwise {
             (false, true) => "HWC",
         };
         Ok(vec![format!(
-            "{layout} {:?}, kernel {}{}{}{}",
+            "{layout} {:?}, kernel {}{}{}{}{}",
             self.geometry,
             kernel::variant(),
+            if self.planar() { " planar" } else { "" },
             if self.fused { "" } else { " unfused" },
             if self.input_i8.is_some() {
                 ", from i8"
@@ -211,10 +231,22 @@ impl Op for NativeDepthwise {
     op_as_typed_op!();
 }
 
+/// Float copies the kernels work on, kept between calls.
+#[derive(Default)]
+struct Scratch {
+    /// The input where an end or a transpose converts it: the whole image channel-last,
+    /// or one channel's plane.
+    input: Vec<f32>,
+    /// The output, the same way.
+    output: Vec<f32>,
+    /// One channel's taps ([`planar::plane`]).
+    taps: Vec<f32>,
+    /// One channel's zero-bordered plane ([`planar::plane`]).
+    pad: Vec<f32>,
+}
+
 thread_local! {
-    /// Channel-last float copies of one image's input and output, where the map is
-    /// channel-first or an int8 end converts it.
-    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
 /// One image's input: its layout's floats, or i8 through [`Int8Input`].
@@ -230,9 +262,104 @@ enum Sink<'a> {
 }
 
 impl NativeDepthwise {
+    /// Whether images run plane by plane ([`planar::plane`]).
+    /// Channel-first maps wide enough, with finite weights and a float output clipped so
+    /// that the planar kernel's zero border leaves the bits ([`planar::zeros_alike`]). Not
+    /// to i8: there the quantizer's pass over each plane cost more than the transposes it
+    /// saves (measured on EfficientNet-Lite0's int8 28² convs).
+    pub fn planar(&self) -> bool {
+        self.planes
+            && !self.channels_last
+            && self.finite
+            && self.output_i8.is_none()
+            && planar::suits(&self.geometry)
+            && planar::zeros_alike(false, self.output_clip.as_ref())
+    }
+
+    /// One image, plane by plane where [`Self::planar`], else channel-last.
+    fn image(&self, src: Source, dst: Sink, scratch: &mut Scratch) -> TractResult<()> {
+        if self.planar() {
+            self.planes(src, dst, scratch)
+        } else {
+            self.channel_last(src, dst, scratch)
+        }
+    }
+
+    /// One image channel by channel, each plane through the ends on its way in and out.
+    fn planes(&self, src: Source, mut dst: Sink, scratch: &mut Scratch) -> TractResult<()> {
+        let g = &self.geometry;
+        let (w, b) = (
+            self.weights.try_as_plain_ram()?.as_slice::<f32>()?,
+            self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
+        );
+        let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
+        let Scratch { taps, pad, .. } = scratch;
+        taps.resize(g.kh * g.kw, 0.0);
+        let Some(mut border) = planar::Border::new(g, pad) else {
+            bail!("NativeDepthwise: {g:?} does not suit the planar kernel")
+        };
+        let fused = self.fused;
+        let same = |v: f32| v;
+        for c in 0..g.c {
+            for (t, v) in taps.iter_mut().enumerate() {
+                *v = w[t * g.c + c];
+            }
+            let (a, o) = (c * hw_in..(c + 1) * hw_in, c * hw_out..(c + 1) * hw_out);
+            let bias = b[c];
+            let done = match (&src, &mut dst, self.input_clip, self.output_clip) {
+                (Source::F32(x), Sink::F32(y), None, Some(out)) => {
+                    let store = move |v| out.apply(v);
+                    planar::plane(
+                        &mut border,
+                        &x[a],
+                        same,
+                        taps,
+                        bias,
+                        &mut y[o],
+                        store,
+                        fused,
+                    )
+                }
+                (Source::F32(x), Sink::F32(y), Some(end), Some(out)) => {
+                    let (load, store) = (move |v| end.apply(v), move |v| out.apply(v));
+                    planar::plane(
+                        &mut border,
+                        &x[a],
+                        load,
+                        taps,
+                        bias,
+                        &mut y[o],
+                        store,
+                        fused,
+                    )
+                }
+                (Source::I8(x, end), Sink::F32(y), _, Some(out)) => {
+                    let (end, store) = (*end, move |v| out.apply(v));
+                    let load = move |v| end.apply(v);
+                    planar::plane(
+                        &mut border,
+                        &x[a],
+                        load,
+                        taps,
+                        bias,
+                        &mut y[o],
+                        store,
+                        fused,
+                    )
+                }
+                // `planar` holds only for a clipped float output.
+                (_, Sink::I8(..), ..) | (_, _, _, None) => {
+                    bail!("NativeDepthwise: planar without a clipped float output")
+                }
+            };
+            done.map_err(|e| format_err!("{e:?}"))?;
+        }
+        Ok(())
+    }
+
     /// One image, through the channel-last copies in `scratch` where the layout or an
     /// int8 end needs them.
-    fn image(&self, src: Source, dst: Sink, scratch: &mut (Vec<f32>, Vec<f32>)) -> TractResult<()> {
+    fn channel_last(&self, src: Source, dst: Sink, scratch: &mut Scratch) -> TractResult<()> {
         let g = &self.geometry;
         let nhwc = if self.fused {
             kernel::nhwc
@@ -244,31 +371,42 @@ impl NativeDepthwise {
             self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
         );
         let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
-        let (t_in, t_out) = scratch;
+        let (t_in, t_out) = (&mut scratch.input, &mut scratch.output);
+        // Grown, never shrunk nor cleared: each use writes what it reads.
+        let grow = |v: &mut Vec<f32>, n: usize| {
+            if v.len() < n {
+                v.resize(n, 0.0);
+            }
+        };
         let input: &[f32] = match (src, self.channels_last, &self.input_clip) {
             (Source::F32(x), true, None) => x,
             (Source::F32(x), true, Some(end)) => {
-                t_in.resize(x.len(), 0.0);
+                grow(t_in, x.len());
+                let t_in = &mut t_in[..x.len()];
                 ends::map_clip(x, t_in, end);
                 t_in
             }
             (Source::F32(x), false, None) => {
-                t_in.resize(x.len(), 0.0);
+                grow(t_in, x.len());
+                let t_in = &mut t_in[..x.len()];
                 ends::transpose(g.c, hw_in, x, t_in);
                 t_in
             }
             (Source::F32(x), false, Some(end)) => {
-                t_in.resize(x.len(), 0.0);
+                grow(t_in, x.len());
+                let t_in = &mut t_in[..x.len()];
                 ends::transpose_clip(g.c, hw_in, x, t_in, end);
                 t_in
             }
             (Source::I8(x, end), true, _) => {
-                t_in.resize(x.len(), 0.0);
+                grow(t_in, x.len());
+                let t_in = &mut t_in[..x.len()];
                 ends::map_in(x, t_in, &end);
                 t_in
             }
             (Source::I8(x, end), false, _) => {
-                t_in.resize(x.len(), 0.0);
+                grow(t_in, x.len());
+                let t_in = &mut t_in[..x.len()];
                 ends::transpose_in(g.c, hw_in, x, t_in, &end);
                 t_in
             }
@@ -282,7 +420,8 @@ impl NativeDepthwise {
                 done
             }
             (Sink::F32(y), false) => {
-                t_out.resize(y.len(), 0.0);
+                grow(t_out, y.len());
+                let t_out = &mut t_out[..y.len()];
                 let done = nhwc(g, input, w, b, t_out);
                 match &self.output_clip {
                     Some(end) => ends::transpose_clip(hw_out, g.c, t_out, y, end),
@@ -291,7 +430,8 @@ impl NativeDepthwise {
                 done
             }
             (Sink::I8(y, end), layout) => {
-                t_out.resize(y.len(), 0.0);
+                grow(t_out, y.len());
+                let t_out = &mut t_out[..y.len()];
                 let done = nhwc(g, input, w, b, t_out);
                 if layout {
                     ends::map_out(t_out, y, &end);
@@ -328,7 +468,12 @@ impl EvalOp for NativeDepthwise {
         } else {
             image_out.to_vec()
         };
-        let mut output = Tensor::zero_dt(self.output_type(), &out_shape)?;
+        // Not zeroed: the memset cost ~4 % of the encoder's time, and every element is
+        // written below.
+        // SAFETY: both kernels and every end write each output element once before the
+        // tensor is read; on an error the tensor is dropped unread.
+        #[allow(unsafe_code)]
+        let mut output = unsafe { Tensor::uninitialized_dt(self.output_type(), &out_shape)? };
         let (len_in, len_out) = (
             image_in.iter().product::<usize>(),
             image_out.iter().product::<usize>(),
@@ -483,6 +628,104 @@ mod tests {
             let fact = f32::fact(x3.shape());
             assert!(op(channels_last).unbatched().output_facts(&[&fact]).is_ok());
             assert!(op(channels_last).output_facts(&[&fact]).is_err());
+        }
+    }
+
+    /// A wide channel-first map with a clipped float output runs plane by plane, its
+    /// channel-last twin on the other kernel: the same bits with every input end, fused or
+    /// not (and the other ends, which stay channel-last, too).
+    #[test]
+    fn planes_and_channel_last_give_the_same_bits() {
+        let (c, h, w) = (5, 9, 20);
+        let g = Geometry::strided(c, h, w, (3, 3), (1, 1), (1, 1), (2, 1)).unwrap();
+        let weights: Vec<f32> = (0..9 * c)
+            .map(|i| ((i * 37) % 19) as f32 / 7.0 - 1.3)
+            .collect();
+        let bias: Vec<f32> = (0..c).map(|i| i as f32 * 0.3 - 0.7).collect();
+        let i8s: Vec<i8> = (0..c * h * w).map(|i| ((i * 53) % 251) as i8).collect();
+        let floats: Vec<f32> = i8s.iter().map(|&v| v as f32 / 17.0).collect();
+        let clip = Clip { lo: 0.0, hi: 6.0 };
+        let input = Int8Input {
+            scale: 0.05,
+            zero_point: -3,
+            lo: 0.0,
+            hi: 6.0,
+        };
+        let output = Int8Output {
+            lo: 0.0,
+            hi: 6.0,
+            scale: 1.0 / 0.04,
+            zero_point: -128,
+        };
+        let run = |op: &NativeDepthwise, x: Tensor| -> Tensor {
+            op.eval(&EvalContext::out_of_plan(), tvec!(x.into()))
+                .unwrap()
+                .remove(0)
+                .into_tensor()
+        };
+        let nchw = |v: &Tensor| v.clone().into_shape(&[1, c, h, w]).unwrap();
+        let nhwc = |v: &Tensor| {
+            let t = v.clone().into_shape(&[1, c, h, w]).unwrap();
+            t.permute_axes(&[0, 2, 3, 1]).unwrap()
+        };
+        for fused in [true, false] {
+            for (i8_in, i8_out, clip_in, clip_out) in [
+                (false, false, false, false),
+                (false, false, false, true),
+                (false, false, true, true),
+                (true, false, false, true),
+                (false, true, true, false),
+                (true, true, false, false),
+            ] {
+                let build = |last: bool| {
+                    let mut op =
+                        NativeDepthwise::new(g, last, weights.clone(), bias.clone()).unwrap();
+                    if !fused {
+                        op = op.unfused();
+                    }
+                    if i8_in {
+                        op = op.with_input_i8(input);
+                    }
+                    if i8_out {
+                        op = op.with_output_i8(output);
+                    }
+                    if clip_in {
+                        op = op.with_input_clip(clip);
+                    }
+                    if clip_out {
+                        op = op.with_output_clip(clip);
+                    }
+                    op
+                };
+                let (first, last) = (build(false), build(true));
+                assert_eq!(first.planar(), clip_out && !i8_out);
+                assert!(!last.planar());
+                let x = if i8_in {
+                    tensor1(&i8s)
+                } else {
+                    tensor1(&floats)
+                };
+                let a = run(&first, nchw(&x));
+                let b = run(&last, nhwc(&x)).permute_axes(&[0, 3, 1, 2]).unwrap();
+                let case = (fused, i8_in, i8_out, clip_in, clip_out);
+                assert_eq!(a.shape(), &[1, c, g.out_h, g.out_w], "{case:?}");
+                if i8_out {
+                    let v = |t: &Tensor| -> Vec<i8> {
+                        t.to_plain_array_view::<i8>()
+                            .unwrap()
+                            .iter()
+                            .copied()
+                            .collect()
+                    };
+                    assert_eq!(v(&a), v(&b), "{case:?}");
+                } else {
+                    let bits = |t: &Tensor| -> Vec<u32> {
+                        let view = t.to_plain_array_view::<f32>().unwrap();
+                        view.iter().map(|v| v.to_bits()).collect()
+                    };
+                    assert_eq!(bits(&a), bits(&b), "{case:?}");
+                }
+            }
         }
     }
 

@@ -168,12 +168,23 @@ impl<C: ChannelConv> EvalOp for NativePointwise<C> {
         let (batches, pixels) = self.split(input.shape())?;
         let mut shape: TVec<usize> = input.shape().into();
         shape[self.axis] = self.conv.m();
-        let mut output = Tensor::zero_dt(dt, &shape)?;
+        let (len_in, len_out) = (self.conv.k() * pixels, self.conv.m() * pixels);
+        let mut output = if batches > 0 && len_in > 0 && len_out > 0 {
+            // Not zeroed (a memset of every output map): each batch's output is written
+            // whole by the kernel below.
+            // SAFETY: `run` writes every element of each `dst` (its tests start outputs at
+            // two sentinels); on an error the tensor is dropped unread.
+            #[allow(unsafe_code)]
+            unsafe {
+                Tensor::uninitialized_dt(dt, &shape)?
+            }
+        } else {
+            Tensor::zero_dt(dt, &shape)?
+        };
         {
             let x = input.try_as_plain_ram()?.as_slice::<C::Item>()?;
             let mut view = output.try_as_plain_ram_mut()?;
             let out = view.as_slice_mut::<C::Item>()?;
-            let (len_in, len_out) = (self.conv.k() * pixels, self.conv.m() * pixels);
             if batches > 0 && len_in > 0 && len_out > 0 {
                 for (src, dst) in x.chunks_exact(len_in).zip(out.chunks_exact_mut(len_out)) {
                     self.conv

@@ -62,6 +62,9 @@ pub struct Rewrites {
     /// [`native_depthwise`]: float depthwise convs run on our vectorised kernel
     /// ([`NativeDepthwise`]); where it fires, [`depthwise_channels_last`] has nothing left.
     pub native_depthwise: bool,
+    /// With [`Self::native_depthwise`]: wide channel-first maps run plane by plane
+    /// ([`super::depthwise::planar`]) instead of transposed to channel-last. Same bits.
+    pub planar_depthwise: bool,
     /// [`native_broadcast_mul`]: products of two broadcasting maps run as
     /// [`NativeBroadcastMul`].
     pub native_broadcast_mul: bool,
@@ -80,6 +83,7 @@ impl Rewrites {
         native_pointwise: true,
         native_pointwise_f32: true,
         native_depthwise: true,
+        planar_depthwise: true,
         native_broadcast_mul: true,
         native_quantize: true,
         native_lut: true,
@@ -92,6 +96,7 @@ impl Rewrites {
         native_pointwise: false,
         native_pointwise_f32: false,
         native_depthwise: false,
+        planar_depthwise: false,
         native_broadcast_mul: false,
         native_quantize: false,
         native_lut: false,
@@ -119,6 +124,8 @@ pub struct Applied {
     pub native_pointwise_f32: usize,
     /// Depthwise convs now run as [`NativeDepthwise`].
     pub native_depthwise: usize,
+    /// Of those, the ones that run plane by plane.
+    pub planar_depthwise: usize,
     /// Broadcast products now run as [`NativeBroadcastMul`].
     pub native_broadcast_mul: usize,
     /// Quantizers now run as [`NativeQuantizeI8`].
@@ -181,11 +188,33 @@ fn optimize_with(
     );
     let channels_last = add(rewrites.depthwise_channels_last, depthwise_channels_last);
     let reductions = add(rewrites.split_slow_reductions, split_slow_reduction);
-    // Added last, so it runs first (index 1) and claims the depthwise convs before
-    // `depthwise_channels_last` sees them.
-    let native = add(rewrites.native_depthwise, native_depthwise);
-    let pointwise_f32 = add(rewrites.native_pointwise_f32, native_pointwise_f32);
-    let broadcast_mul = add(rewrites.native_broadcast_mul, native_broadcast_mul);
+    // Added after `depthwise_channels_last`, so it runs first (each goes in at index 1)
+    // and claims the depthwise convs before that one sees them.
+    let planar = Arc::new(AtomicUsize::new(0));
+    let native = add_at(
+        rewrites.native_depthwise,
+        Arc::new({
+            let (on, planar) = (rewrites.planar_depthwise, planar.clone());
+            move |model: &TypedModel, node: &TypedNode| {
+                let patch = native_depthwise_with(model, node, on)?;
+                if let Some((_, true)) = patch {
+                    planar.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(patch.map(|(patch, _)| patch))
+            }
+        }),
+        false,
+    );
+    let pointwise_f32 = add_at(
+        rewrites.native_pointwise_f32,
+        Arc::new(native_pointwise_f32),
+        false,
+    );
+    let broadcast_mul = add_at(
+        rewrites.native_broadcast_mul,
+        Arc::new(native_broadcast_mul),
+        false,
+    );
     // Before the spatial-axis merge, which would otherwise take these einsums first.
     let pointwise = add_at(
         rewrites.native_pointwise,
@@ -206,6 +235,7 @@ fn optimize_with(
         native_pointwise_f32: pointwise_f32.load(Ordering::Relaxed),
         native_broadcast_mul: broadcast_mul.load(Ordering::Relaxed),
         native_depthwise: native.load(Ordering::Relaxed),
+        planar_depthwise: planar.load(Ordering::Relaxed),
         native_quantize: quantize.load(Ordering::Relaxed),
         native_lut: lut.load(Ordering::Relaxed),
     };
@@ -599,6 +629,16 @@ pub fn native_depthwise(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
+    Ok(native_depthwise_with(model, node, true)?.map(|(patch, _)| patch))
+}
+
+/// [`native_depthwise`], plane by plane where `planar` and the map suits it; with whether
+/// the op runs so.
+fn native_depthwise_with(
+    model: &TypedModel,
+    node: &TypedNode,
+    planar: bool,
+) -> TractResult<Option<(TypedModelPatch, bool)>> {
     let Some(conv) = float_depthwise(model, node)? else {
         return Ok(None);
     };
@@ -673,6 +713,7 @@ pub fn native_depthwise(
     };
     let op = NativeDepthwise::new(geometry, channels_last, weights, bias)?;
     let op = if batched { op } else { op.unbatched() };
+    let op = if planar { op } else { op.channel_last_only() };
     // In an int8 model these convs are float islands between requantizations: fused
     // multiply-adds flipped enough int8 steps there to cost the EfficientNet-Lite0 int8
     // model 1.17 points of R@1 on the 600-query sim split, so there the kernel rounds as
@@ -706,11 +747,12 @@ pub fn native_depthwise(
                 && facts[0].shape == output_fact.shape => {}
         _ => return Ok(None),
     }
+    let planes = op.planar();
     let mut patch = patch_once("native-depthwise", &node.name);
     let input = patch.tap_model(model, first)?;
     let wire = patch.wire_node(&node.name, op, &[input])?[0];
     patch.shunt_outside(model, last, wire)?;
-    Ok(Some(patch))
+    Ok(Some((patch, planes)))
 }
 
 /// The node fed by `node`'s only output, when that output feeds nothing else (and is not

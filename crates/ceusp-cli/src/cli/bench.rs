@@ -46,8 +46,9 @@ pub struct BenchArgs {
     #[arg(long, conflicts_with = "stock_tract")]
     pub no_native_kernels: bool,
     /// All rewrites but these (repeatable), to measure one kernel: `native-pointwise`,
-    /// `native-pointwise-f32`, `native-depthwise`, `native-broadcast-mul`, `native-quantize`,
-    /// `native-lut`.
+    /// `native-pointwise-f32`, `native-depthwise`, `planar-depthwise` (wide channel-first
+    /// depthwise maps transposed for the channel-last kernel instead), `native-broadcast-mul`,
+    /// `native-quantize`, `native-lut`.
     #[arg(long, value_name = "REWRITE", conflicts_with_all = ["stock_tract", "no_native_kernels"])]
     pub without: Vec<String>,
 }
@@ -60,6 +61,7 @@ fn all_but(names: &[String]) -> Result<Rewrites, String> {
             "native-pointwise" => r.native_pointwise = false,
             "native-pointwise-f32" => r.native_pointwise_f32 = false,
             "native-depthwise" => r.native_depthwise = false,
+            "planar-depthwise" => r.planar_depthwise = false,
             "native-broadcast-mul" => r.native_broadcast_mul = false,
             "native-quantize" => r.native_quantize = false,
             "native-lut" => r.native_lut = false,

@@ -116,7 +116,7 @@ impl Geometry {
     /// The taps `lo..hi` along one axis that land inside the image for the output whose
     /// tap 0 sits at padded position `at` (the output index times the stride).
     #[inline(always)]
-    fn taps(at: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
+    pub(super) fn taps(at: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
         let first = at as isize - pad as isize; // input index of tap 0
         let lo = (-first).clamp(0, k as isize) as usize;
         let hi = (len as isize - first).clamp(lo as isize, k as isize) as usize;
@@ -207,7 +207,7 @@ fn nhwc_rounded(
 
 /// The instruction sets [`nhwc`] has a build for.
 #[derive(Clone, Copy)]
-enum Isa {
+pub(super) enum Isa {
     #[cfg(target_arch = "x86_64")]
     Avx512,
     #[cfg(target_arch = "x86_64")]
@@ -217,7 +217,7 @@ enum Isa {
 }
 
 /// The widest build this CPU runs.
-fn isa() -> Isa {
+pub(super) fn isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {

@@ -667,10 +667,18 @@ mod tests {
     }
 
     /// Every variant this CPU runs, against the reference; the names of those that ran.
+    /// Outputs start at both sentinels in turn, so an output a variant leaves unwritten
+    /// fails (the op hands the kernels uninitialized tensors).
     fn check(case: &Case) -> Vec<&'static str> {
+        let a = check_from(case, 0);
+        assert_eq!(check_from(case, -1), a);
+        a
+    }
+
+    fn check_from(case: &Case, sentinel: i8) -> Vec<&'static str> {
         let op = case.op();
         let want = case.reference();
-        let mut got = vec![0i8; want.len()];
+        let mut got = vec![sentinel; want.len()];
         let mut ran = vec!["baseline"];
         op.run_baseline(case.pixels, &case.x, &mut got);
         assert_eq!(
@@ -680,7 +688,7 @@ mod tests {
         );
         #[cfg(target_arch = "x86_64")]
         if let (true, Some(weights)) = (vnni::available(), &op.vnni) {
-            let mut got = vec![0i8; want.len()];
+            let mut got = vec![sentinel; want.len()];
             let mut scratch = Vec::new();
             // SAFETY: the CPU has AVX-512 VNNI; the sizes are the case's.
             unsafe { vnni::run(&op, weights, case.pixels, &case.x, &mut got, &mut scratch) };
@@ -693,7 +701,7 @@ mod tests {
         }
         #[cfg(target_arch = "x86_64")]
         if avx2::available() {
-            let mut got = vec![0i8; want.len()];
+            let mut got = vec![sentinel; want.len()];
             let mut scratch = Vec::new();
             // SAFETY: the CPU has AVX2; the sizes are the case's.
             unsafe { avx2::run(&op, case.pixels, &case.x, &mut got, &mut scratch) };
@@ -704,7 +712,7 @@ mod tests {
             );
             ran.push("avx2");
         }
-        let mut got = vec![0i8; want.len()];
+        let mut got = vec![sentinel; want.len()];
         op.run(case.pixels, &case.x, &mut got).unwrap();
         assert_eq!(got, want, "dispatch");
         ran

@@ -613,6 +613,59 @@ fn native_depthwise_on_a_depthwise_conv() {
     assert!(!ours.nodes().iter().any(clips), "{ours}");
 }
 
+/// Wide channel-first maps with a ReLU6 behind run plane by plane; `planar_depthwise` off
+/// sends them through the transposes instead; both within float rounding of tract's and
+/// bit-identical to each other. Narrow maps, stride 2 across and unclipped outputs stay
+/// channel-last.
+#[test]
+fn wide_clipped_depthwise_maps_run_plane_by_plane() {
+    let native = |planar_depthwise: bool| Rewrites {
+        native_depthwise: true,
+        planar_depthwise,
+        ..Rewrites::NONE
+    };
+    let cases = [
+        (6, 9, 40, 3, 1, true),
+        (5, 8, 44, 5, 1, true),
+        (5, 8, 44, 5, 2, true),
+        (16, 6, 7, 3, 1, true),
+        (6, 9, 40, 3, 1, false),
+    ];
+    for (c, h, w, k, stride, relu6) in cases {
+        let mut model = TypedModel::default();
+        let x = model.add_source("x", f32::fact([1, c, h, w])).unwrap();
+        let mut y = wire_depthwise_strided(&mut model, x, c, k, stride);
+        if relu6 {
+            y = wire_relu6(&mut model, "act", y);
+        }
+        model.select_output_outlets(&[y]).unwrap();
+        let planar = relu6 && stride == 1 && w > 16;
+        let planes = against_stock(
+            &model,
+            native(true),
+            |a| a.planar_depthwise,
+            planar as usize,
+            8.0,
+            1e-5,
+        );
+        assert_eq!(first::<NativeDepthwise>(&planes).planar(), planar);
+        let last = against_stock(&model, native(false), |a| a.planar_depthwise, 0, 8.0, 1e-5);
+        assert!(!first::<NativeDepthwise>(&last).planar());
+        for input in inputs(&model, 8.0) {
+            let bits = |m: &TypedModel| -> Vec<u32> {
+                let out = run(m, &input);
+                let view = out.to_plain_array_view::<f32>().unwrap();
+                view.iter().map(|v| v.to_bits()).collect()
+            };
+            assert_eq!(
+                bits(&planes),
+                bits(&last),
+                "{c}×{h}×{w}, {k}×{k} stride {stride}"
+            );
+        }
+    }
+}
+
 /// The RCA's product of channel and spatial attention weights, both broadcasting: tract's
 /// bits; a product with one full operand stays tract's.
 #[test]
