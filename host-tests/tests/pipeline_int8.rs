@@ -283,16 +283,17 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
             // CPU has our kernels, all 37 quantized 1×1 convs (the RCA's channel MLPs on
             // pooled maps included) and the six the recipe keeps float.
             assert_eq!(a.native_depthwise, 16, "{a:?}");
-            // Plane by plane: the stride-1 112² and 56² float islands; the 28² one goes to
-            // i8 and stays channel-last.
-            assert_eq!(a.planar_depthwise, 2, "{a:?}");
+            // Plane by plane: the stride-1 112² and 56² float islands and the stride-2
+            // 112² → 56² one; the 28² ones go to i8 and stay channel-last.
+            assert_eq!(a.planar_depthwise, 3, "{a:?}");
             let int8 = ceusp_encoder::pointwise::kernel::accelerated();
             assert_eq!(e.native_pointwise, if int8 { 37 } else { 0 }, "{e:?}");
             let float = ceusp_encoder::pointwise::kernel_f32::accelerated();
             assert_eq!(e.native_pointwise_f32, if float { 6 } else { 0 }, "{e:?}");
         } else {
-            // The stride-1 112², 56² and 28² convs (each with its ReLU6 behind).
-            assert_eq!(a.planar_depthwise, 3, "{a:?}");
+            // The stride-1 112², 56² and 28² convs and the stride-2 112² → 56² one (each
+            // with its ReLU6 behind).
+            assert_eq!(a.planar_depthwise, 4, "{a:?}");
             if ceusp_encoder::pointwise::kernel_f32::accelerated() {
                 // The backbone's and the RCA's 1×1 convs over maps of 16 pixels or more.
                 assert_eq!(e.native_pointwise_f32, 35, "{e:?}");

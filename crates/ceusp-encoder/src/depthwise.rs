@@ -636,8 +636,14 @@ mod tests {
     /// not (and the other ends, which stay channel-last, too).
     #[test]
     fn planes_and_channel_last_give_the_same_bits() {
-        let (c, h, w) = (5, 9, 20);
-        let g = Geometry::strided(c, h, w, (3, 3), (1, 1), (1, 1), (2, 1)).unwrap();
+        for (w, stride) in [(20, (2, 1)), (66, (1, 2))] {
+            planes_and_channel_last_agree(w, stride);
+        }
+    }
+
+    fn planes_and_channel_last_agree(w: usize, stride: (usize, usize)) {
+        let (c, h) = (5, 9);
+        let g = Geometry::strided(c, h, w, (3, 3), (1, 1), (1, 1), stride).unwrap();
         let weights: Vec<f32> = (0..9 * c)
             .map(|i| ((i * 37) % 19) as f32 / 7.0 - 1.3)
             .collect();

@@ -8,10 +8,10 @@
 //! then cut into blocks of 16 columns (the last flush with the row's end, overlapping the
 //! one before), every tap is one weight broadcast against 16 neighbouring inputs, and four
 //! rows go together (four independent sums per weight). The output end is applied in one
-//! pass over the plane. Only stride 1 across: at stride 2 the strided copy into the
-//! scratch plane cost more than the transposes it saves (measured on EfficientNet-Lite0's
-//! four downsampling convs), and the op keeps int8 outputs channel-last for the same
-//! reason.
+//! pass over the plane. At stride 2 across the copy splits each row into its even and odd
+//! columns, two phase planes in which every tap's 16 inputs are contiguous again. The op
+//! keeps int8 outputs channel-last: there the quantizer's pass over each plane cost more
+//! than the transposes it saves (measured).
 //!
 //! Each output is the sum in [`super::kernel::nhwc`]'s order (the bias, then the taps row
 //! by row), except that a tap in the zero border adds `w · 0` where that kernel skips it.
@@ -28,11 +28,17 @@ const LANES: usize = 16;
 /// Output rows per block.
 const ROWS: usize = 4;
 
-/// Whether [`plane`] takes `g`: stride 1 across and output rows of at least one block.
-/// Narrower maps (EfficientNet's 14² and 7²) stay channel-last, where the lanes run over
-/// channels instead.
+/// Whether [`plane`] takes `g`: stride 1 across and output rows of at least one block, or
+/// stride 2 and two blocks (at 28 columns the split copy and the overlapping blocks cost
+/// more than the transposes: measured on EfficientNet-Lite0's 56² → 28² 5×5 conv, 11 %
+/// slower). Narrower maps (EfficientNet's 14² and 7²) stay channel-last, where the lanes
+/// run over channels instead.
 pub fn suits(g: &Geometry) -> bool {
-    g.stride_w == 1 && g.out_w >= LANES
+    match g.stride_w {
+        1 => g.out_w >= LANES,
+        2 => g.out_w >= 2 * LANES,
+        _ => false,
+    }
 }
 
 /// Whether [`plane`]'s zero border leaves the bits of [`super::kernel::nhwc`], for finite
@@ -42,9 +48,11 @@ pub fn zeros_alike(int8_output: bool, clip: Option<&Clip>) -> bool {
     int8_output || clip.is_some_and(|c| c.lo > 0.0 || c.lo.to_bits() == 0)
 }
 
-/// The padded plane's shape for `g` (stride 1 across): rows and columns.
+/// The padded plane's shape for `g`: rows, and columns of each of its `stride_w` column
+/// phases (padded column `c` is column `c / stride_w` of phase `c % stride_w`).
 fn padded(g: &Geometry) -> (usize, usize) {
-    ((g.out_h - 1) * g.stride_h + g.kh, g.out_w - 1 + g.kw)
+    let cols = (g.out_w - 1) * g.stride_w + g.kw;
+    ((g.out_h - 1) * g.stride_h + g.kh, cols.div_ceil(g.stride_w))
 }
 
 /// The zero-bordered scratch plane of one geometry, zeroed once: [`plane`] writes only
@@ -65,7 +73,7 @@ impl<'a> Border<'a> {
             return None;
         }
         let (rows, cols) = padded(g);
-        let len = rows.checked_mul(cols)?;
+        let len = rows.checked_mul(cols)?.checked_mul(g.stride_w)?;
         let sums = g.out_h.checked_mul(g.out_w)?;
         if buf.len() < len + sums {
             buf.resize(len + sums, 0.0);
@@ -83,7 +91,7 @@ impl<'a> Border<'a> {
 }
 
 /// One channel of the border's geometry `g`: `out[oy][ox] = store(bias + Σ taps[ty][tx] ·
-/// load(x[oy·sh + ty − pad_top][ox + tx − pad_left]))` over all taps, those outside the
+/// load(x[oy·sh + ty − pad_top][ox·sw + tx − pad_left]))` over all taps, those outside the
 /// image reading 0 (see the module's note on when that equals skipping them). `x` is
 /// `h×w`, `taps` `kh·kw`, `out` `out_h×out_w`.
 #[allow(clippy::too_many_arguments)]
@@ -117,17 +125,29 @@ pub fn plane<T: Copy, U>(
         bias,
     };
     let sums = &mut *border.sums;
-    match (isa(), fused) {
-        // SAFETY (four arms): `isa` found AVX-512F, or AVX2 and FMA, on this CPU.
+    match (isa(), fused, g.stride_w) {
+        // SAFETY (eight arms): `isa` found AVX-512F, or AVX2 and FMA, on this CPU.
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, true) => unsafe { avx512::<true, _, _, _, _>(g, p, sums, out, store) },
+        (Isa::Avx512, true, 1) => unsafe { avx512::<true, 1, _, _, _, _>(g, p, sums, out, store) },
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, false) => unsafe { avx512::<false, _, _, _, _>(g, p, sums, out, store) },
+        (Isa::Avx512, true, _) => unsafe { avx512::<true, 2, _, _, _, _>(g, p, sums, out, store) },
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2Fma, true) => unsafe { avx2::<true, _, _, _, _>(g, p, sums, out, store) },
+        (Isa::Avx512, false, 1) => unsafe {
+            avx512::<false, 1, _, _, _, _>(g, p, sums, out, store)
+        },
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2Fma, false) => unsafe { avx2::<false, _, _, _, _>(g, p, sums, out, store) },
-        (Isa::Baseline, f) => baseline(g, p, sums, out, store, f),
+        (Isa::Avx512, false, _) => unsafe {
+            avx512::<false, 2, _, _, _, _>(g, p, sums, out, store)
+        },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2Fma, true, 1) => unsafe { avx2::<true, 1, _, _, _, _>(g, p, sums, out, store) },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2Fma, true, _) => unsafe { avx2::<true, 2, _, _, _, _>(g, p, sums, out, store) },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2Fma, false, 1) => unsafe { avx2::<false, 1, _, _, _, _>(g, p, sums, out, store) },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2Fma, false, _) => unsafe { avx2::<false, 2, _, _, _, _>(g, p, sums, out, store) },
+        (Isa::Baseline, f, s) => baseline(g, p, sums, out, store, f, s),
     }
     Ok(())
 }
@@ -140,21 +160,23 @@ fn baseline<T: Copy, U, L, S>(
     out: &mut [U],
     store: S,
     fused: bool,
+    stride: usize,
 ) where
     L: Fn(T) -> f32 + Copy,
     S: Fn(f32) -> U + Copy,
 {
     const NEON: bool = cfg!(target_arch = "aarch64");
-    if fused && NEON {
-        image::<NEON, _, _, _, _>(g, p, sums, out, store)
-    } else {
-        image::<false, _, _, _, _>(g, p, sums, out, store)
+    match (fused && NEON, stride) {
+        (true, 1) => image::<NEON, 1, _, _, _, _>(g, p, sums, out, store),
+        (true, _) => image::<NEON, 2, _, _, _, _>(g, p, sums, out, store),
+        (false, 1) => image::<false, 1, _, _, _, _>(g, p, sums, out, store),
+        (false, _) => image::<false, 2, _, _, _, _>(g, p, sums, out, store),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn avx512<const FMA: bool, T: Copy, U, L, St>(
+fn avx512<const FMA: bool, const S: usize, T: Copy, U, L, St>(
     g: &Geometry,
     p: Plane<T, L>,
     sums: &mut [f32],
@@ -164,12 +186,12 @@ fn avx512<const FMA: bool, T: Copy, U, L, St>(
     L: Fn(T) -> f32 + Copy,
     St: Fn(f32) -> U + Copy,
 {
-    image::<FMA, _, _, _, _>(g, p, sums, out, store)
+    image::<FMA, S, _, _, _, _>(g, p, sums, out, store)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn avx2<const FMA: bool, T: Copy, U, L, St>(
+fn avx2<const FMA: bool, const S: usize, T: Copy, U, L, St>(
     g: &Geometry,
     p: Plane<T, L>,
     sums: &mut [f32],
@@ -179,7 +201,7 @@ fn avx2<const FMA: bool, T: Copy, U, L, St>(
     L: Fn(T) -> f32 + Copy,
     St: Fn(f32) -> U + Copy,
 {
-    image::<FMA, _, _, _, _>(g, p, sums, out, store)
+    image::<FMA, S, _, _, _, _>(g, p, sums, out, store)
 }
 
 /// One channel's operands, sized by [`plane`] and [`Border::new`].
@@ -188,7 +210,7 @@ struct Plane<'a, T, L> {
     x: &'a [T],
     /// The input end, per value.
     load: L,
-    /// The zero-bordered plane, `rows × cols`.
+    /// The zero-bordered plane, `stride_w` phases of `rows × cols` (see `padded`).
     pad: &'a mut [f32],
     rows: usize,
     cols: usize,
@@ -196,9 +218,9 @@ struct Plane<'a, T, L> {
     bias: f32,
 }
 
-/// The whole plane.
+/// The whole plane, `S` the stride across (1 or 2).
 #[inline(always)]
-fn image<const FMA: bool, T: Copy, U, L, St>(
+fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
     g: &Geometry,
     p: Plane<T, L>,
     sums: &mut [f32],
@@ -218,13 +240,52 @@ fn image<const FMA: bool, T: Copy, U, L, St>(
         bias,
     } = p;
     // The image through `load` into the border's interior (the rows and columns the
-    // outputs read).
-    let width = g.w.min(cols.saturating_sub(g.pad_left));
+    // outputs read); image column `i` is padded column `i + pad_left`.
+    let width =
+        g.w.min((((g.out_w - 1) * S) + g.kw).saturating_sub(g.pad_left));
+    let phase_len = rows * cols;
     for y in 0..g.h.min(rows.saturating_sub(g.pad_top)) {
-        let at = (y + g.pad_top) * cols + g.pad_left;
-        let dst = &mut pad[at..at + width];
-        for (d, &v) in dst.iter_mut().zip(&x[y * g.w..y * g.w + width]) {
-            *d = load(v);
+        let src = &x[y * g.w..y * g.w + width];
+        let at = (y + g.pad_top) * cols;
+        if S == 1 {
+            let dst = &mut pad[at + g.pad_left..at + g.pad_left + width];
+            for (d, &v) in dst.iter_mut().zip(src) {
+                *d = load(v);
+            }
+        } else {
+            // Even image columns go to phase `pad_left % 2` from column `pad_left / 2`,
+            // odd ones to the other phase from `(pad_left + 1) / 2`: one pass, 16 pairs
+            // at a time (fixed-size shuffles, which vectorise).
+            let (first, second) = pad.split_at_mut(phase_len);
+            let (evens, odds) = if g.pad_left.is_multiple_of(2) {
+                (first, second)
+            } else {
+                (second, first)
+            };
+            let e0 = at + g.pad_left / 2;
+            let o0 = at + g.pad_left.div_ceil(2);
+            let (evens, odds) = (
+                &mut evens[e0..e0 + width.div_ceil(2)],
+                &mut odds[o0..o0 + width / 2],
+            );
+            let pairs = width / 2;
+            let mut k = 0;
+            while k + LANES <= pairs {
+                let pair: &[T; 2 * LANES] = src[2 * k..2 * k + 2 * LANES].try_into().unwrap();
+                let (e, o) = (&mut evens[k..k + LANES], &mut odds[k..k + LANES]);
+                for l in 0..LANES {
+                    e[l] = load(pair[2 * l]);
+                    o[l] = load(pair[2 * l + 1]);
+                }
+                k += LANES;
+            }
+            for k in k..pairs {
+                evens[k] = load(src[2 * k]);
+                odds[k] = load(src[2 * k + 1]);
+            }
+            if width % 2 == 1 {
+                evens[pairs] = load(src[2 * pairs]);
+            }
         }
     }
     let pad: &[f32] = pad;
@@ -237,13 +298,13 @@ fn image<const FMA: bool, T: Copy, U, L, St>(
             for ox in starts.clone() {
                 // SAFETY: rows `oy..oy+ROWS` and columns `ox..ox+LANES` are outputs, whose
                 // taps all lie in the padded plane (`padded`); the slices are sized.
-                unsafe { block::<FMA, ROWS>(g, pad, cols, taps, bias, sums, oy, ox) };
+                unsafe { block::<FMA, S, ROWS>(g, pad, (rows, cols), taps, bias, sums, oy, ox) };
             }
             oy += ROWS;
         } else {
             for ox in starts.clone() {
                 // SAFETY: as above, one row.
-                unsafe { block::<FMA, 1>(g, pad, cols, taps, bias, sums, oy, ox) };
+                unsafe { block::<FMA, S, 1>(g, pad, (rows, cols), taps, bias, sums, oy, ox) };
             }
             oy += 1;
         }
@@ -271,10 +332,10 @@ unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
 /// out_h` and `ox + LANES ≤ out_w`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn block<const FMA: bool, const R: usize>(
+unsafe fn block<const FMA: bool, const S: usize, const R: usize>(
     g: &Geometry,
     pad: &[f32],
-    cols: usize,
+    (rows, cols): (usize, usize),
     taps: &[f32],
     bias: f32,
     sums: &mut [f32],
@@ -285,10 +346,13 @@ unsafe fn block<const FMA: bool, const R: usize>(
     for ty in 0..g.kh {
         for tx in 0..g.kw {
             let w = taps[ty * g.kw + tx];
+            // Padded column of output `ox` at this tap: its phase and column there.
+            let c = ox * S + tx;
+            let base = (c % S) * rows * cols + c / S;
             for (r, a) in acc.iter_mut().enumerate() {
                 let row = (oy + r) * g.stride_h + ty;
                 // SAFETY: in bounds by the contract above.
-                let v = unsafe { lanes::<LANES>(pad, row * cols + ox + tx) };
+                let v = unsafe { lanes::<LANES>(pad, base + row * cols) };
                 for l in 0..LANES {
                     a[l] = if FMA {
                         w.mul_add(v[l], a[l])
@@ -345,12 +409,12 @@ fn variants() -> Vec<(&'static str, bool, Build)> {
     let mut v: Vec<(&'static str, bool, Build)> = vec![
         ("baseline", NEON, |g, x, t, b, o, s| {
             run(g, x, t, b, o, s, |g, p, sm, o, st| {
-                baseline(g, p, sm, o, st, true)
+                baseline(g, p, sm, o, st, true, g.stride_w)
             })
         }),
         ("baseline unfused", false, |g, x, t, b, o, s| {
             run(g, x, t, b, o, s, |g, p, sm, o, st| {
-                baseline(g, p, sm, o, st, false)
+                baseline(g, p, sm, o, st, false, g.stride_w)
             })
         }),
     ];
@@ -360,12 +424,18 @@ fn variants() -> Vec<(&'static str, bool, Build)> {
             // SAFETY (both): listed only where the CPU has AVX2 and FMA.
             v.push(("avx2+fma", true, |g, x, t, b, o, s| {
                 run(g, x, t, b, o, s, |g, p, sm, o, st| unsafe {
-                    avx2::<true, _, _, _, _>(g, p, sm, o, st)
+                    match g.stride_w {
+                        1 => avx2::<true, 1, _, _, _, _>(g, p, sm, o, st),
+                        _ => avx2::<true, 2, _, _, _, _>(g, p, sm, o, st),
+                    }
                 })
             }));
             v.push(("avx2 unfused", false, |g, x, t, b, o, s| {
                 run(g, x, t, b, o, s, |g, p, sm, o, st| unsafe {
-                    avx2::<false, _, _, _, _>(g, p, sm, o, st)
+                    match g.stride_w {
+                        1 => avx2::<false, 1, _, _, _, _>(g, p, sm, o, st),
+                        _ => avx2::<false, 2, _, _, _, _>(g, p, sm, o, st),
+                    }
                 })
             }));
         }
@@ -373,12 +443,18 @@ fn variants() -> Vec<(&'static str, bool, Build)> {
             // SAFETY (both): listed only where the CPU has AVX-512F.
             v.push(("avx512f", true, |g, x, t, b, o, s| {
                 run(g, x, t, b, o, s, |g, p, sm, o, st| unsafe {
-                    avx512::<true, _, _, _, _>(g, p, sm, o, st)
+                    match g.stride_w {
+                        1 => avx512::<true, 1, _, _, _, _>(g, p, sm, o, st),
+                        _ => avx512::<true, 2, _, _, _, _>(g, p, sm, o, st),
+                    }
                 })
             }));
             v.push(("avx512f unfused", false, |g, x, t, b, o, s| {
                 run(g, x, t, b, o, s, |g, p, sm, o, st| unsafe {
-                    avx512::<false, _, _, _, _>(g, p, sm, o, st)
+                    match g.stride_w {
+                        1 => avx512::<false, 1, _, _, _, _>(g, p, sm, o, st),
+                        _ => avx512::<false, 2, _, _, _, _>(g, p, sm, o, st),
+                    }
                 })
             }));
         }
@@ -451,9 +527,9 @@ mod tests {
         ran
     }
 
-    /// EfficientNet-Lite's stride-1 shapes at full and cut size (3×3 and 5×5, tract's "same"
-    /// padding), vertical strides, a row exactly one block wide, odd sizes, asymmetric
-    /// padding and padding past the kernel.
+    /// EfficientNet-Lite's shapes at full and cut size (3×3 and 5×5, stride 1 and 2, tract's
+    /// "same" padding, asymmetric at stride 2), a row exactly one block wide, odd sizes and
+    /// odd and even left padding at stride 2, padding past the kernel.
     #[test]
     fn every_build_gives_the_channel_last_values() {
         type Case = (
@@ -464,17 +540,19 @@ mod tests {
             (usize, usize),
             (usize, usize),
         );
-        let cases: [Case; 10] = [
+        let cases: [Case; 12] = [
             (112, 112, (3, 3), (1, 1), (1, 1), (1, 1)),
-            (112, 112, (3, 3), (0, 1), (1, 1), (2, 1)),
-            (56, 56, (5, 5), (1, 2), (2, 2), (2, 1)),
+            (112, 112, (3, 3), (0, 1), (0, 1), (2, 2)),
+            (56, 70, (5, 5), (1, 2), (1, 2), (2, 2)),
             (28, 28, (5, 5), (2, 2), (2, 2), (1, 1)),
             (9, 18, (3, 3), (1, 1), (1, 1), (1, 1)),
-            (7, 37, (5, 5), (2, 2), (2, 2), (2, 1)),
+            (7, 67, (5, 5), (2, 2), (2, 2), (2, 2)),
             (5, 41, (7, 7), (3, 3), (3, 3), (1, 1)),
             (3, 16, (1, 1), (0, 0), (0, 0), (1, 1)),
-            (6, 40, (2, 4), (5, 0), (0, 6), (3, 1)),
+            (6, 64, (2, 4), (5, 0), (0, 6), (3, 2)),
             (4, 30, (3, 3), (0, 0), (0, 0), (3, 1)),
+            (5, 80, (3, 3), (1, 1), (3, 0), (1, 2)),
+            (3, 71, (4, 4), (0, 2), (0, 3), (1, 2)),
         ];
         let cases = if cfg!(miri) { &cases[4..6] } else { &cases[..] };
         let mut expected = vec!["baseline", "baseline unfused"];
@@ -536,14 +614,14 @@ mod tests {
     }
 
     #[test]
-    fn narrow_maps_strides_across_and_wrong_sizes_are_refused() {
+    fn narrow_maps_other_strides_and_wrong_sizes_are_refused() {
         let fits = Geometry::strided(4, 20, 18, (3, 3), (1, 1), (1, 1), (1, 1)).unwrap();
         assert!(suits(&fits));
         // 14 wide: less than a block of output columns.
         let narrow = Geometry::new(4, 14, 14, (3, 3), (1, 1), (1, 1)).unwrap();
-        let stride2 = Geometry::strided(4, 20, 60, (3, 3), (1, 1), (1, 1), (1, 2)).unwrap();
+        let stride3 = Geometry::strided(4, 20, 60, (3, 3), (1, 1), (1, 1), (1, 3)).unwrap();
         let mut pad = Vec::new();
-        for g in [narrow, stride2] {
+        for g in [narrow, stride3] {
             assert!(!suits(&g));
             assert!(Border::new(&g, &mut pad).is_none());
         }
@@ -579,14 +657,14 @@ mod tests {
         #[test]
         fn every_build_matches_channel_last_on_any_wide_geometry(
             h in 1usize..=12,
-            w in 10usize..=60,
+            w in 10usize..=80,
             (kh, kw) in (1usize..=7, 1usize..=7),
             pads in proptest::array::uniform4(0usize..=7),
-            stride in 1usize..=3,
+            strides in (1usize..=3, 1usize..=2),
             seed in proptest::prelude::any::<u64>(),
             extremes in proptest::prelude::any::<bool>(),
         ) {
-            let g = Geometry::strided(1, h, w, (kh, kw), (pads[0], pads[1]), (pads[2], pads[3]), (stride, 1));
+            let g = Geometry::strided(1, h, w, (kh, kw), (pads[0], pads[1]), (pads[2], pads[3]), strides);
             if let Some(g) = g.filter(suits) {
                 check(&g, seed, extremes);
             }

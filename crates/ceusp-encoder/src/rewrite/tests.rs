@@ -615,8 +615,8 @@ fn native_depthwise_on_a_depthwise_conv() {
 
 /// Wide channel-first maps with a ReLU6 behind run plane by plane; `planar_depthwise` off
 /// sends them through the transposes instead; both within float rounding of tract's and
-/// bit-identical to each other. Narrow maps, stride 2 across and unclipped outputs stay
-/// channel-last.
+/// bit-identical to each other. Narrow maps (fewer than 16 output columns, 32 at stride 2)
+/// and unclipped outputs stay channel-last.
 #[test]
 fn wide_clipped_depthwise_maps_run_plane_by_plane() {
     let native = |planar_depthwise: bool| Rewrites {
@@ -627,6 +627,7 @@ fn wide_clipped_depthwise_maps_run_plane_by_plane() {
     let cases = [
         (6, 9, 40, 3, 1, true),
         (5, 8, 44, 5, 1, true),
+        (5, 8, 72, 5, 2, true),
         (5, 8, 44, 5, 2, true),
         (16, 6, 7, 3, 1, true),
         (6, 9, 40, 3, 1, false),
@@ -639,7 +640,8 @@ fn wide_clipped_depthwise_maps_run_plane_by_plane() {
             y = wire_relu6(&mut model, "act", y);
         }
         model.select_output_outlets(&[y]).unwrap();
-        let planar = relu6 && stride == 1 && w > 16;
+        // 16 output columns at stride 1, 32 at stride 2.
+        let planar = relu6 && w / stride >= 16 * stride;
         let planes = against_stock(
             &model,
             native(true),
