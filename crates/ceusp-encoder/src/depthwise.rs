@@ -286,70 +286,42 @@ impl NativeDepthwise {
     }
 
     /// One image channel by channel, each plane through the ends on its way in and out.
-    fn planes(&self, src: Source, mut dst: Sink, scratch: &mut Scratch) -> TractResult<()> {
+    fn planes(&self, src: Source, dst: Sink, scratch: &mut Scratch) -> TractResult<()> {
         let g = &self.geometry;
         let (w, b) = (
             self.weights.try_as_plain_ram()?.as_slice::<f32>()?,
             self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
         );
+        // `planar` holds only for a clipped float output.
+        let (Sink::F32(y), Some(out)) = (dst, self.output_clip) else {
+            bail!("NativeDepthwise: planar without a clipped float output")
+        };
+        let store = move |v| out.apply(v);
         let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
         let Scratch { taps, pad, .. } = scratch;
         taps.resize(g.kh * g.kw, 0.0);
         let Some(mut border) = planar::Border::new(g, pad) else {
             bail!("NativeDepthwise: {g:?} does not suit the planar kernel")
         };
-        let fused = self.fused;
-        let same = |v: f32| v;
         for c in 0..g.c {
             for (t, v) in taps.iter_mut().enumerate() {
                 *v = w[t * g.c + c];
             }
-            let (a, o) = (c * hw_in..(c + 1) * hw_in, c * hw_out..(c + 1) * hw_out);
-            let bias = b[c];
-            let done = match (&src, &mut dst, self.input_clip, self.output_clip) {
-                (Source::F32(x), Sink::F32(y), None, Some(out)) => {
-                    let store = move |v| out.apply(v);
-                    planar::plane(
-                        &mut border,
-                        &x[a],
-                        same,
-                        taps,
-                        bias,
-                        &mut y[o],
-                        store,
-                        fused,
-                    )
-                }
-                (Source::F32(x), Sink::F32(y), Some(end), Some(out)) => {
-                    let (load, store) = (move |v| end.apply(v), move |v| out.apply(v));
-                    planar::plane(
-                        &mut border,
-                        &x[a],
-                        load,
-                        taps,
-                        bias,
-                        &mut y[o],
-                        store,
-                        fused,
-                    )
-                }
-                (Source::I8(x, end), Sink::F32(y), _, Some(out)) => {
-                    let (end, store) = (*end, move |v| out.apply(v));
-                    let load = move |v| end.apply(v);
-                    planar::plane(
-                        &mut border,
-                        &x[a],
-                        load,
-                        taps,
-                        bias,
-                        &mut y[o],
-                        store,
-                        fused,
-                    )
-                }
-                // `planar` holds only for a clipped float output.
-                (_, Sink::I8(..), ..) | (_, _, _, None) => {
-                    bail!("NativeDepthwise: planar without a clipped float output")
+            let (a, y) = (
+                c * hw_in..(c + 1) * hw_in,
+                &mut y[c * hw_out..(c + 1) * hw_out],
+            );
+            macro_rules! plane {
+                ($x:expr, $load:expr) => {
+                    planar::plane(&mut border, $x, $load, taps, b[c], y, store, self.fused)
+                };
+            }
+            let done = match (&src, self.input_clip) {
+                (Source::F32(x), None) => plane!(&x[a], |v| v),
+                (Source::F32(x), Some(end)) => plane!(&x[a], move |v| end.apply(v)),
+                (Source::I8(x, end), _) => {
+                    let end = *end;
+                    plane!(&x[a], move |v| end.apply(v))
                 }
             };
             done.map_err(|e| format_err!("{e:?}"))?;
