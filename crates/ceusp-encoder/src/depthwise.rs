@@ -234,8 +234,8 @@ impl Op for NativeDepthwise {
 /// Float copies the kernels work on, kept between calls.
 #[derive(Default)]
 struct Scratch {
-    /// The input where an end or a transpose converts it: the whole image channel-last,
-    /// or one channel's plane.
+    /// The input, channel-last, where an end or a transpose converts it
+    /// ([`kernel::nhwc`]).
     input: Vec<f32>,
     /// The output, the same way.
     output: Vec<f32>,
@@ -262,18 +262,18 @@ enum Sink<'a> {
 }
 
 impl NativeDepthwise {
-    /// Whether images run plane by plane ([`planar::plane`]).
-    /// Channel-first maps wide enough, with finite weights and a float output clipped so
-    /// that the planar kernel's zero border leaves the bits ([`planar::zeros_alike`]). Not
-    /// to i8: there the quantizer's pass over each plane cost more than the transposes it
-    /// saves (measured on EfficientNet-Lite0's int8 28² convs).
+    /// Whether images run plane by plane ([`planar::plane`]): channel-first maps wide
+    /// enough, with finite weights and a float output clipped so that the planar kernel's
+    /// zero border leaves the bits ([`planar::zeros_alike`]). Not to i8: there the
+    /// quantizer's pass over each plane cost more than the transposes it saves (measured
+    /// on EfficientNet-Lite0's int8 28² convs).
     pub fn planar(&self) -> bool {
         self.planes
             && !self.channels_last
             && self.finite
             && self.output_i8.is_none()
             && planar::suits(&self.geometry)
-            && planar::zeros_alike(false, self.output_clip.as_ref())
+            && planar::zeros_alike(self.output_clip.as_ref())
     }
 
     /// One image, plane by plane where [`Self::planar`], else channel-last.

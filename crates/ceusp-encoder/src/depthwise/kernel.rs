@@ -116,7 +116,7 @@ impl Geometry {
     /// The taps `lo..hi` along one axis that land inside the image for the output whose
     /// tap 0 sits at padded position `at` (the output index times the stride).
     #[inline(always)]
-    pub(super) fn taps(at: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
+    fn taps(at: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
         let first = at as isize - pad as isize; // input index of tap 0
         let lo = (-first).clamp(0, k as isize) as usize;
         let hi = (len as isize - first).clamp(lo as isize, k as isize) as usize;

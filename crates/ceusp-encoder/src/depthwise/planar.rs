@@ -16,9 +16,9 @@
 //! Each output is the sum in [`super::kernel::nhwc`]'s order (the bias, then the taps row
 //! by row), except that a tap in the zero border adds `w · 0` where that kernel skips it.
 //! With a finite `w` that changes nothing but the sign of an exact zero, which a clip at
-//! a lower bound of +0 or above, or an int8 quantizer, erases: [`zeros_alike`] is the
-//! test the op applies (with finite weights) before it runs a map plane by plane, so both
-//! layouts give the same bits.
+//! a lower bound of +0 or above erases: [`zeros_alike`] is the test the op applies (with
+//! finite weights) before it runs a map plane by plane, so both layouts give the same
+//! bits.
 
 use super::ends::Clip;
 use super::kernel::{isa, Geometry, Isa, SizeError};
@@ -42,10 +42,11 @@ pub fn suits(g: &Geometry) -> bool {
 }
 
 /// Whether [`plane`]'s zero border leaves the bits of [`super::kernel::nhwc`], for finite
-/// weights (which the op checks once): an output end that maps −0 and +0 alike (an int8
-/// quantizer, or a clip whose lower bound is +0 or above).
-pub fn zeros_alike(int8_output: bool, clip: Option<&Clip>) -> bool {
-    int8_output || clip.is_some_and(|c| c.lo > 0.0 || c.lo.to_bits() == 0)
+/// weights (which the op checks once): a clip behind whose lower bound is +0 or above maps
+/// −0 and +0 alike. (An int8 quantizer would too, but the op keeps int8 outputs
+/// channel-last.)
+pub fn zeros_alike(clip: Option<&Clip>) -> bool {
+    clip.is_some_and(|c| c.lo > 0.0 || c.lo.to_bits() == 0)
 }
 
 /// The padded plane's shape for `g`: rows, and columns of each of its `stride_w` column
@@ -641,12 +642,11 @@ mod tests {
     #[test]
     fn only_ends_that_erase_the_sign_of_zero_keep_the_bits() {
         let clip = |lo: f32| Clip { lo, hi: 6.0 };
-        assert!(zeros_alike(true, None));
-        assert!(zeros_alike(false, Some(&clip(0.0))));
-        assert!(zeros_alike(false, Some(&clip(0.5))));
-        assert!(!zeros_alike(false, Some(&clip(-0.0))));
-        assert!(!zeros_alike(false, Some(&clip(-1.0))));
-        assert!(!zeros_alike(false, None));
+        assert!(zeros_alike(Some(&clip(0.0))));
+        assert!(zeros_alike(Some(&clip(0.5))));
+        assert!(!zeros_alike(Some(&clip(-0.0))));
+        assert!(!zeros_alike(Some(&clip(-1.0))));
+        assert!(!zeros_alike(None));
     }
 
     proptest::proptest! {
