@@ -36,6 +36,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+import op_profile
+
 
 def load_split(root: Path, size: int):
     """Queries and gallery of a DenseUAV-layout split, resized like the encoder (PIL bilinear)."""
@@ -108,19 +110,26 @@ def ort_qdq(f32: Path, out: Path, calib: list[np.ndarray]) -> Path:
     return out
 
 
-def openvino_runner(f32: Path, calib: list[np.ndarray] | None):
+def openvino_model(f32: Path, calib: list[np.ndarray] | None):
+    """The f32 model as OpenVINO reads it; NNCF post-training int8 when ``calib`` is given."""
     import openvino as ov
 
-    core = ov.Core()
-    model = core.read_model(str(f32))
+    model = ov.Core().read_model(str(f32))
     if calib is not None:
         import nncf
 
         model = nncf.quantize(model, nncf.Dataset(calib), subset_size=len(calib))
+    return model
+
+
+def openvino_runner(model, f32: bool):
+    import openvino as ov
+
+    core = ov.Core()
 
     def build(threads: int):
         cfg = {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
-        if calib is None:
+        if f32:
             cfg["INFERENCE_PRECISION_HINT"] = "f32"
         c = core.compile_model(model, "CPU", cfg)
         req = c.create_infer_request()
@@ -373,8 +382,15 @@ def main() -> None:
         ovv = openvino.__version__.split("-")[0]
     except ImportError:
         ovv = "?"
-    add("ov_f32", f"OpenVINO {ovv}", "f32", lambda: openvino_runner(a.f32, None))
-    add("ov_int8", f"OpenVINO {ovv}", "int8 (NNCF)", lambda: openvino_runner(a.f32, calib))
+    ov_models = {}
+
+    def ov_model(key, c):
+        if key not in ov_models:
+            ov_models[key] = openvino_model(a.f32, c)
+        return ov_models[key]
+
+    add("ov_f32", f"OpenVINO {ovv}", "f32", lambda: openvino_runner(ov_model("ov_f32", None), True))
+    add("ov_int8", f"OpenVINO {ovv}", "int8 (NNCF)", lambda: openvino_runner(ov_model("ov_int8", calib), False))
     tfl, peer = {}, {}
 
     def peer_onnx():  # the f32 model as onnx2tf and pnnx can take it
@@ -444,6 +460,25 @@ def main() -> None:
                     tract_latency(a.ceusp, m, bench_png, threads, a.runs))
             print(f"round {rnd + 1}/{a.rounds}, {threads} thread(s)", file=sys.stderr)
 
+    # Per operator class, 1 thread: the runtimes that can profile node by node.
+    columns = []
+    profilers = [
+        ("tract_f32", "tract f32", lambda: op_profile.tract_profile(a.ceusp, a.f32, bench_png, a.runs)),
+        ("tract_int8", "tract int8", lambda: op_profile.tract_profile(a.ceusp, a.int8, bench_png, a.runs)),
+        ("ort_f32", "onnxruntime f32", lambda: op_profile.ort_profile(a.f32, x0, a.runs)),
+        ("ort_qdq", "onnxruntime int8 (QDQ)", lambda: op_profile.ort_profile(a.work / "ort_qdq.onnx", x0, a.runs)),
+        ("ov_f32", "OpenVINO f32", lambda: op_profile.openvino_profile(ov_models["ov_f32"], True, x0, a.runs)),
+        ("ov_int8", "OpenVINO int8 (NNCF)",
+         lambda: op_profile.openvino_profile(ov_models["ov_int8"], False, x0, a.runs)),
+    ]
+    for key, name, profile in profilers:
+        if key in runners or (key.startswith("tract") and wanted("tract")):
+            ms, plain = profile()
+            columns.append((name, ms, plain))
+            print(f"{name}: profiled", file=sys.stderr)
+    op_lines = op_profile.table(columns, "tract int8", ["onnxruntime f32", "OpenVINO f32"],
+                                ["onnxruntime int8 (QDQ)", "OpenVINO int8 (NNCF)"])
+
     cpu = platform.processor() or platform.machine()
     try:
         for line in open("/proc/cpuinfo"):
@@ -499,10 +534,26 @@ def main() -> None:
             c = f"{m:.4f} / {mn:.4f}"
             rr = f"{100 * r:.2f}"
         lines.append(f"| {rt} | {p} | {med(k, 1)} | {med(k, cores)} | {c} | {rr} |")
-    lines += ["", *[f"- {n}" for n in notes], "", "Raw: `results.json` in the work folder.", ""]
+    lines += ["", *[f"- {n}" for n in notes], ""]
+    if columns:
+        lines += [
+            "## Where the time goes, per operator class (1 thread)",
+            "",
+            "The runtimes that profile node by node (LiteRT's Python interpreter and ncnn's wheel do not), "
+            f"{a.runs} runs each after the rounds above, ms per image: each node's median over the runs, summed "
+            "per class (`benches/op_profile.py`). Classes as in ENCODER.md's physical limit; a peer's nodes "
+            "are classed from its own optimised graph (onnxruntime) or executed kernels (OpenVINO), whose "
+            "fusions differ from tract's (a peer's 1×1 conv may carry the Add or Clip after it). Profiling "
+            "slows every runtime a little, so each column gives its plain latency in the same pass too.",
+            "",
+            *op_lines,
+            "",
+        ]
+    lines += ["Raw: `results.json` in the work folder.", ""]
     a.out.write_text("\n".join(lines))
     (a.work / "results.json").write_text(json.dumps(
-        {"latency_ms": {f"{k}@{t}": v for (k, t), v in lat.items()}, "accuracy": acc, "tract_eval": tract, "notes": notes},
+        {"latency_ms": {f"{k}@{t}": v for (k, t), v in lat.items()}, "accuracy": acc, "tract_eval": tract, "notes": notes,
+         "op_classes_ms": {name: {"classes": ms, "plain": plain} for name, ms, plain in columns}},
         indent=1))
     print("\n".join(lines))
 

@@ -25,7 +25,7 @@ INT8_OPS = {"ConvInteger", "QLinearConv", "MatMulInteger", "QLinearMatMul"}
 # tract operators that carry a MAC op's arithmetic (or feed its kernel: packing, im2col),
 # ours included (NativePointwiseI8 does a quantized 1×1 conv's requantization too,
 # NativePointwiseF32 a float one's bias and ReLU6).
-TRACT_COMPUTE = ("OptMatMul", "LazyIm2col", "Im2col", "DepthWiseConv", "NativeDepthwise",
+TRACT_COMPUTE = ("OptMatMul", "LazyIm2col", "Im2col", "DepthWiseConv", "NativeDepthwise", "NativeDirectConv",
                  "NativePointwiseI8", "NativePointwiseF32", "ConvUnary", "MatMatMul")
 CLASSES = [  # (class, precision, label)
     ("matmul", "int8", "1×1 conv / Gemm, int8 (QLinearConv)"),

@@ -299,6 +299,11 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
                 assert_eq!(e.native_pointwise_f32, 35, "{e:?}");
             }
         }
+        // The stem (3 → 32) and the one RCA spatial conv with rows of 16 or more (7 × 320),
+        // in tract's arithmetic, so bit for bit in both models.
+        let direct = ceusp_encoder::direct::kernel::accelerated();
+        assert_eq!(a.native_direct_conv, if direct { 2 } else { 0 }, "{a:?}");
+        assert_eq!(e.native_direct_conv, a.native_direct_conv, "{e:?}");
         // Bit for bit in int8: a float depthwise conv there feeds requantizations, where a
         // last-bit change flips the odd int8 step (which moved a descriptor component by up
         // to 1.8e-2 when the kernel fused multiply-adds there).

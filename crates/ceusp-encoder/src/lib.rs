@@ -6,10 +6,12 @@
 //! is built on first use of [`Encoder::encode_batch`] (gallery building).
 //!
 //! Optimising runs tract's own passes plus ours ([`rewrite`]): layout rewrites that
-//! change no arithmetic, and four kernels of our own registered as tract ops, vectorised
-//! for the CPU found at run time: the depthwise convolution ([`depthwise`]), the
-//! quantized 1×1 convolution with its requantization fused ([`pointwise`]), the int8
-//! activation quantizer ([`quantize`]) and the int8 GELU lookup table ([`lut`]).
+//! change no arithmetic, and kernels of our own registered as tract ops, vectorised for
+//! the CPU found at run time: the depthwise convolution ([`depthwise`]), the 1×1
+//! convolution, quantized with its requantization fused or float ([`pointwise`]), the
+//! stem's full convolution over three channels ([`direct`]), the broadcast product
+//! ([`broadcast`]), the int8 activation quantizer ([`quantize`]) and the int8 GELU
+//! lookup table ([`lut`]).
 //!
 //! ```no_run
 //! use ceusp_encoder::{Encoder, InputContract};
@@ -24,6 +26,7 @@
 
 pub mod broadcast;
 pub mod depthwise;
+pub mod direct;
 mod lanes;
 pub mod lut;
 pub mod pointwise;

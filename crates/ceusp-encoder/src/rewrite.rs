@@ -15,6 +15,9 @@
 //!   on our [`NativePointwiseI8`], zero points and requantization fused (AVX2 CPUs).
 //! - [`native_pointwise_f32`]: the float 1×1 convs, with their bias and ReLU6, on our
 //!   [`NativePointwiseF32`], which reads the image without tract's packing pass.
+//! - [`native_direct_conv`]: the stem (a full conv over three channels), with its ReLU6,
+//!   on our [`NativeDirectConv`], which reads the taps without tract's im2col pass and
+//!   sums them in tract's order.
 //! - [`native_broadcast_mul`]: products of two broadcasting maps (the RCA's attention
 //!   weights) on our [`NativeBroadcastMul`].
 //! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
@@ -39,6 +42,7 @@ use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
 use super::broadcast::NativeBroadcastMul;
 use super::depthwise::{Clip, Geometry, Int8Input, Int8Output, NativeDepthwise};
+use super::direct::{self, DirectConv, NativeDirectConv};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseF32, NativePointwiseI8, Pointwise, PointwiseF32};
 use super::quantize::NativeQuantizeI8;
@@ -65,6 +69,9 @@ pub struct Rewrites {
     /// With [`Self::native_depthwise`]: wide channel-first maps run plane by plane
     /// ([`super::depthwise::planar`]) instead of transposed to channel-last. Same bits.
     pub planar_depthwise: bool,
+    /// [`native_direct_conv`]: float full convs over few input channels (the stem) run as
+    /// [`NativeDirectConv`] (where the CPU has its AVX2 or AVX-512 build).
+    pub native_direct_conv: bool,
     /// [`native_broadcast_mul`]: products of two broadcasting maps run as
     /// [`NativeBroadcastMul`].
     pub native_broadcast_mul: bool,
@@ -84,6 +91,7 @@ impl Rewrites {
         native_pointwise_f32: true,
         native_depthwise: true,
         planar_depthwise: true,
+        native_direct_conv: true,
         native_broadcast_mul: true,
         native_quantize: true,
         native_lut: true,
@@ -97,6 +105,7 @@ impl Rewrites {
         native_pointwise_f32: false,
         native_depthwise: false,
         planar_depthwise: false,
+        native_direct_conv: false,
         native_broadcast_mul: false,
         native_quantize: false,
         native_lut: false,
@@ -126,6 +135,8 @@ pub struct Applied {
     pub native_depthwise: usize,
     /// Of those, the ones that run plane by plane.
     pub planar_depthwise: usize,
+    /// Full convs over few input channels now run as [`NativeDirectConv`].
+    pub native_direct_conv: usize,
     /// Broadcast products now run as [`NativeBroadcastMul`].
     pub native_broadcast_mul: usize,
     /// Quantizers now run as [`NativeQuantizeI8`].
@@ -205,6 +216,11 @@ fn optimize_with(
         }),
         false,
     );
+    let direct = add_at(
+        rewrites.native_direct_conv,
+        Arc::new(native_direct_conv),
+        false,
+    );
     let pointwise_f32 = add_at(
         rewrites.native_pointwise_f32,
         Arc::new(native_pointwise_f32),
@@ -236,6 +252,7 @@ fn optimize_with(
         native_broadcast_mul: broadcast_mul.load(Ordering::Relaxed),
         native_depthwise: native.load(Ordering::Relaxed),
         planar_depthwise: planar.load(Ordering::Relaxed),
+        native_direct_conv: direct.load(Ordering::Relaxed),
         native_quantize: quantize.load(Ordering::Relaxed),
         native_lut: lut.load(Ordering::Relaxed),
     };
@@ -753,6 +770,117 @@ fn native_depthwise_with(
     let wire = patch.wire_node(&node.name, op, &[input])?[0];
     patch.shunt_outside(model, last, wire)?;
     Ok(Some((patch, planes)))
+}
+
+/// The rule of the module docs: a float, ungrouped, undilated 2-D conv over at most
+/// [`direct::kernel::MAX_INPUT_CHANNELS`] channel-first channels with constant weights
+/// and bias (and output rows of at least one kernel block), with the clip behind folded
+/// in, on [`NativeDirectConv`]. Only where the CPU has a vector build (whose fused
+/// multiply-adds are tract's matmul's).
+pub fn native_direct_conv(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    if !direct::kernel::accelerated()
+        || conv.group != 1
+        || conv.q_params.is_some()
+        || node.inputs.len() != 3
+    {
+        return Ok(None);
+    }
+    let spec = &conv.pool_spec;
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let batched = match spec.data_format {
+        DataFormat::NCHW => true,
+        DataFormat::CHW => false,
+        DataFormat::NHWC | DataFormat::HWC => return Ok(None),
+    };
+    if fact.datum_type != f32::datum_type() || fact.rank() != 3 + batched as usize {
+        return Ok(None);
+    }
+    let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
+    if spec.kernel_shape.len() != 2 || !ones(&spec.dilations) {
+        return Ok(None);
+    }
+    let (sy, sx) = match spec.strides.as_deref() {
+        None => (1, 1),
+        Some(&[sy, sx]) => (sy, sx),
+        Some(_) => return Ok(None),
+    };
+    let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
+    let &[Some(c_in), Some(h), Some(w)] = &dims[batched as usize..] else {
+        return Ok(None);
+    };
+    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+    let (Some(kernel), Some(bias)) = (konst(1)?, konst(2)?) else {
+        return Ok(None);
+    };
+    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
+    let c_out = conv.output_channels();
+    if c_in != conv.input_channels()
+        || kernel.datum_type() != f32::datum_type()
+        || kernel.len() != c_out * c_in * kh * kw
+        || bias.datum_type() != f32::datum_type()
+        || !(bias.len() == c_out || bias.len() == 1)
+    {
+        return Ok(None);
+    }
+    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[sy, sx]);
+    let Some(geometry) = direct::Geometry::new(
+        (c_in, c_out),
+        (h, w),
+        (kh, kw),
+        (pads[0].pad_before, pads[0].pad_after),
+        (pads[1].pad_before, pads[1].pad_after),
+        (sy, sx),
+    ) else {
+        return Ok(None);
+    };
+    // The weights as `c_out × c_in × kh × kw`.
+    let kernel = kernel.try_as_plain_ram()?;
+    let kernel = kernel.as_slice::<f32>()?;
+    let at = |o: usize, i: usize, y: usize, x: usize| match conv.kernel_fmt {
+        KernelFormat::OIHW => ((o * c_in + i) * kh + y) * kw + x,
+        KernelFormat::OHWI => ((o * kh + y) * kw + x) * c_in + i,
+        KernelFormat::HWIO => ((y * kw + x) * c_in + i) * c_out + o,
+    };
+    let mut weights = Vec::with_capacity(kernel.len());
+    for o in 0..c_out {
+        for i in 0..c_in {
+            for y in 0..kh {
+                for x in 0..kw {
+                    weights.push(kernel[at(o, i, y, x)]);
+                }
+            }
+        }
+    }
+    let bias = bias.try_as_plain_ram()?;
+    let bias = bias.as_slice::<f32>()?;
+    let bias = if bias.len() == c_out {
+        bias.to_vec()
+    } else {
+        vec![bias[0]; c_out]
+    };
+    let (clip, last) = match float_clip(model, node)? {
+        Some((min, (lo, hi))) => (Some(Clip { lo, hi }), OutletId::new(min.id, 0)),
+        None => (None, OutletId::new(node.id, 0)),
+    };
+    let conv = DirectConv::new(geometry, &weights, bias, clip).map_err(|e| format_err!("{e:?}"))?;
+    let op = NativeDirectConv { conv, batched };
+    match op.output_facts(&[fact]) {
+        Ok(facts)
+            if facts[0].datum_type == model.outlet_fact(last)?.datum_type
+                && facts[0].shape == model.outlet_fact(last)?.shape => {}
+        _ => return Ok(None),
+    }
+    let mut patch = patch_once("native-direct-conv", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, last, wire)?;
+    Ok(Some(patch))
 }
 
 /// The node fed by `node`'s only output, when that output feeds nothing else (and is not

@@ -47,7 +47,8 @@ pub struct BenchArgs {
     pub no_native_kernels: bool,
     /// All rewrites but these (repeatable), to measure one kernel: `native-pointwise`,
     /// `native-pointwise-f32`, `native-depthwise`, `planar-depthwise` (wide channel-first
-    /// depthwise maps transposed for the channel-last kernel instead), `native-broadcast-mul`,
+    /// depthwise maps transposed for the channel-last kernel instead), `native-direct-conv`
+    /// (the stem through tract's im2col matmul), `native-broadcast-mul`,
     /// `native-quantize`, `native-lut`.
     #[arg(long, value_name = "REWRITE", conflicts_with_all = ["stock_tract", "no_native_kernels"])]
     pub without: Vec<String>,
@@ -62,6 +63,7 @@ fn all_but(names: &[String]) -> Result<Rewrites, String> {
             "native-pointwise-f32" => r.native_pointwise_f32 = false,
             "native-depthwise" => r.native_depthwise = false,
             "planar-depthwise" => r.planar_depthwise = false,
+            "native-direct-conv" => r.native_direct_conv = false,
             "native-broadcast-mul" => r.native_broadcast_mul = false,
             "native-quantize" => r.native_quantize = false,
             "native-lut" => r.native_lut = false,
@@ -84,6 +86,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             native_pointwise: false,
             native_pointwise_f32: false,
             native_depthwise: false,
+            native_direct_conv: false,
             native_broadcast_mul: false,
             native_quantize: false,
             native_lut: false,

@@ -795,3 +795,72 @@ fn another_pass_list_is_a_typed_error() {
     assert_eq!(e.kind(), ceusp_edge::ErrorKind::Unsupported);
     assert!(e.to_string().contains("placed for"), "{e}");
 }
+
+/// A full conv over few input channels on `x` (`f32 [1, ci, h, w]`): `co` outputs, `k×k`,
+/// padding `k / 2`, the given stride.
+fn wire_full_conv(
+    m: &mut TypedModel,
+    x: OutletId,
+    ci: usize,
+    co: usize,
+    k: usize,
+    stride: usize,
+) -> OutletId {
+    let kernel = m.add_const("k", random(&[co, ci, k, k], 97, 0.5)).unwrap();
+    let bias = m.add_const("b", random(&[co], 96, 1.0)).unwrap();
+    let p = k / 2;
+    let conv = Conv {
+        pool_spec: PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: tvec![k, k],
+            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
+            dilations: None,
+            strides: (stride > 1).then(|| tvec![stride, stride]),
+            input_channels: ci,
+            output_channels: co,
+        },
+        kernel_fmt: KernelFormat::OIHW,
+        group: 1,
+        q_params: None,
+    };
+    m.wire_node("conv", conv, &[x, kernel, bias]).unwrap()[0]
+}
+
+/// The stem (3 → 32, 3×3, stride 2, ReLU6 behind) and a CBAM-style 7×7 over two maps
+/// run as `NativeDirectConv` with tract's very bits (its sums in its order); more input
+/// channels, or rows narrower than a block, stay tract's.
+#[test]
+fn native_direct_conv_on_a_stem() {
+    if !crate::direct::kernel::accelerated() {
+        return;
+    }
+    let rule = only(|r| r.native_direct_conv = true);
+    for (ci, co, h, w, k, stride, relu6) in [
+        (3, 32, 40, 48, 3, 2, true),
+        (3, 20, 33, 37, 3, 2, false),
+        (2, 1, 7, 40, 7, 1, false),
+        (3, 8, 10, 17, 5, 1, true),
+    ] {
+        let mut model = TypedModel::default();
+        let x = model.add_source("x", f32::fact([1, ci, h, w])).unwrap();
+        let mut y = wire_full_conv(&mut model, x, ci, co, k, stride);
+        if relu6 {
+            y = wire_relu6(&mut model, "act", y);
+        }
+        model.select_output_outlets(&[y]).unwrap();
+        let ours = against_stock(&model, rule, |a| a.native_direct_conv, 1, 4.0, 0.0);
+        let op = first::<NativeDirectConv>(&ours);
+        assert_eq!(op.conv.clip().is_some(), relu6);
+        assert!(
+            !ours.nodes().iter().any(|n| n.name.starts_with("act.")),
+            "{ours}"
+        );
+    }
+    for (ci, w) in [(5, 40), (3, 15)] {
+        let mut model = TypedModel::default();
+        let x = model.add_source("x", f32::fact([1, ci, 12, w])).unwrap();
+        let y = wire_full_conv(&mut model, x, ci, 8, 3, 1);
+        model.select_output_outlets(&[y]).unwrap();
+        against_stock(&model, rule, |a| a.native_direct_conv, 0, 4.0, 0.0);
+    }
+}
