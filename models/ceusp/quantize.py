@@ -96,11 +96,17 @@ class ImageReader:
 
 
 def quantize(
-    f32_path: str | Path, out: str | Path, calibration: np.ndarray, recipe: str | None = None, calibrate: str | None = None
+    f32_path: str | Path,
+    out: str | Path,
+    calibration: np.ndarray,
+    recipe: str | None = None,
+    calibrate: str | None = None,
+    float_first: int | None = None,
 ) -> Path:
     """Quantize ``f32_path`` with uint8 (N, S, S, 3) calibration images; return ``out``.
 
-    ``calibrate`` overrides the recipe's calibrator (one of ``CALIBRATORS``)."""
+    ``calibrate`` overrides the recipe's calibrator (one of ``CALIBRATORS``), ``float_first``
+    its count of leading pointwise convs kept float."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -114,7 +120,10 @@ def quantize(
         method = calibrate or settings["calibrate"]
         if method not in CALIBRATORS:
             raise ValueError(f"unknown calibrator {method!r}: expected one of {CALIBRATORS}")
-        nodes = pointwise_nodes(model)[settings["float_first"]:]
+        first = settings["float_first"] if float_first is None else float_first
+        if first < 0:
+            raise ValueError(f"float_first must be >= 0, got {first}")
+        nodes = pointwise_nodes(model)[first:]
         quantize_static(
             str(prepared),
             str(out),
@@ -190,17 +199,20 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--report", type=Path, help="write the comparison JSON here")
     parser.add_argument("--recipe", choices=sorted(RECIPES), help="default: from the graph (recipe_for)")
     parser.add_argument("--calibrate", choices=CALIBRATORS, help="activation-range calibrator (default: the recipe's)")
+    parser.add_argument("--float-first", type=int, help="leading pointwise convs kept float (default: the recipe's)")
     args = parser.parse_args(argv)
     proto = onnx.load(str(args.onnx))
     size = int(proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
     recipe = args.recipe or recipe_for(proto)
-    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe, args.calibrate)
+    quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe,
+             args.calibrate, args.float_first)
     dataset = load_dataset(args.data[0])
     rng = np.random.default_rng(args.seed + 1)
     pool = [p for p, _ in dataset.query] + [p for p, _ in dataset.gallery]  # held out from calibration
     held_out = [pool[i] for i in rng.permutation(len(pool))[: args.compare]]
     report = {
-        "recipe": {"name": recipe, **RECIPES[recipe], **({"calibrate": args.calibrate} if args.calibrate else {})},
+        "recipe": {"name": recipe, **RECIPES[recipe], **({"calibrate": args.calibrate} if args.calibrate else {}),
+                   **({"float_first": args.float_first} if args.float_first is not None else {})},
         "quantized_ops": quantized_node_count(args.out),
         "calibration_images": args.calibration,
         "centred_cosine": compare(args.onnx, args.out, ImageCache(held_out, size, progress=False).array),

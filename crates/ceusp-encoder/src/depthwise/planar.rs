@@ -65,6 +65,8 @@ pub struct Border<'a> {
     cols: usize,
     /// One channel's sums before the output end.
     sums: &'a mut [f32],
+    /// One input row through the input end, before a stride-2 split.
+    row: &'a mut [f32],
 }
 
 impl<'a> Border<'a> {
@@ -76,17 +78,20 @@ impl<'a> Border<'a> {
         let (rows, cols) = padded(g);
         let len = rows.checked_mul(cols)?.checked_mul(g.stride_w)?;
         let sums = g.out_h.checked_mul(g.out_w)?;
-        if buf.len() < len + sums {
-            buf.resize(len + sums, 0.0);
+        let total = len.checked_add(sums)?.checked_add(g.w)?;
+        if buf.len() < total {
+            buf.resize(total, 0.0);
         }
         let (pad, rest) = buf.split_at_mut(len);
         pad.fill(0.0);
+        let (sums, row) = rest.split_at_mut(sums);
         Some(Border {
             geometry: *g,
             pad,
             rows,
             cols,
-            sums: &mut rest[..sums],
+            sums,
+            row: &mut row[..g.w],
         })
     }
 }
@@ -122,6 +127,7 @@ pub fn plane<T: Copy, U>(
         pad: border.pad,
         rows: border.rows,
         cols: border.cols,
+        row: border.row,
         taps,
         bias,
     };
@@ -215,6 +221,8 @@ struct Plane<'a, T, L> {
     pad: &'a mut [f32],
     rows: usize,
     cols: usize,
+    /// One row's scratch, `w` floats.
+    row: &'a mut [f32],
     taps: &'a [f32],
     bias: f32,
 }
@@ -237,6 +245,7 @@ fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
         pad,
         rows,
         cols,
+        row,
         taps,
         bias,
     } = p;
@@ -255,8 +264,9 @@ fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
             }
         } else {
             // Even image columns go to phase `pad_left % 2` from column `pad_left / 2`,
-            // odd ones to the other phase from `(pad_left + 1) / 2`: one pass, 16 pairs
-            // at a time (fixed-size shuffles, which vectorise).
+            // odd ones to the other phase from `(pad_left + 1) / 2`: the row through the
+            // input end first (one contiguous pass), then split (with the end inside
+            // the split, or a fixed-size split, the compiler emitted scalar moves).
             let (first, second) = pad.split_at_mut(phase_len);
             let (evens, odds) = if g.pad_left.is_multiple_of(2) {
                 (first, second)
@@ -269,24 +279,11 @@ fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
                 &mut evens[e0..e0 + width.div_ceil(2)],
                 &mut odds[o0..o0 + width / 2],
             );
-            let pairs = width / 2;
-            let mut k = 0;
-            while k + LANES <= pairs {
-                let pair: &[T; 2 * LANES] = src[2 * k..2 * k + 2 * LANES].try_into().unwrap();
-                let (e, o) = (&mut evens[k..k + LANES], &mut odds[k..k + LANES]);
-                for l in 0..LANES {
-                    e[l] = load(pair[2 * l]);
-                    o[l] = load(pair[2 * l + 1]);
-                }
-                k += LANES;
+            let row = &mut row[..width];
+            for (d, &v) in row.iter_mut().zip(src) {
+                *d = load(v);
             }
-            for k in k..pairs {
-                evens[k] = load(src[2 * k]);
-                odds[k] = load(src[2 * k + 1]);
-            }
-            if width % 2 == 1 {
-                evens[pairs] = load(src[2 * pairs]);
-            }
+            split(row, evens, odds);
         }
     }
     let pad: &[f32] = pad;
@@ -314,6 +311,58 @@ fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
     for (o, &v) in out.iter_mut().zip(&*sums) {
         *o = store(v);
     }
+}
+
+/// `row`'s even elements into `evens`, odd ones into `odds` (`⌈n/2⌉` and `⌊n/2⌋` long).
+#[inline(always)]
+fn split(row: &[f32], evens: &mut [f32], odds: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if matches!(isa(), Isa::Avx512) {
+        // SAFETY: the CPU has AVX-512F; `split_avx512` bounds its steps by the slices.
+        let k = unsafe { split_avx512(row, evens, odds) };
+        return split_from(k, row, evens, odds);
+    }
+    split_from(0, row, evens, odds)
+}
+
+/// [`split`] from pair `k` on, element by element (the portable build, and the rest of a
+/// vector one).
+#[inline(always)]
+fn split_from(k: usize, row: &[f32], evens: &mut [f32], odds: &mut [f32]) {
+    let pairs = row.len() / 2;
+    for k in k..pairs {
+        evens[k] = row[2 * k];
+        odds[k] = row[2 * k + 1];
+    }
+    if row.len() % 2 == 1 {
+        evens[pairs] = row[2 * pairs];
+    }
+}
+
+/// [`split`]'s first 16-pair steps with two permutes each; returns the pairs done.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn split_avx512(row: &[f32], evens: &mut [f32], odds: &mut [f32]) -> usize {
+    use core::arch::x86_64::*;
+    let pairs = (row.len() / 2).min(evens.len()).min(odds.len());
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    let mut k = 0;
+    while k + LANES <= pairs {
+        let v: &[f32; 2 * LANES] = row[2 * k..2 * k + 2 * LANES].try_into().unwrap();
+        let (e, o): (&mut [f32; LANES], &mut [f32; LANES]) = (
+            (&mut evens[k..k + LANES]).try_into().unwrap(),
+            (&mut odds[k..k + LANES]).try_into().unwrap(),
+        );
+        // SAFETY: 32 floats read from `v`, 16 written to each of `e` and `o`.
+        unsafe {
+            let (a, b) = (_mm512_loadu_ps(v.as_ptr()), _mm512_loadu_ps(v.as_ptr().add(LANES)));
+            _mm512_storeu_ps(e.as_mut_ptr(), _mm512_permutex2var_ps(a, even, b));
+            _mm512_storeu_ps(o.as_mut_ptr(), _mm512_permutex2var_ps(a, odd, b));
+        }
+        k += LANES;
+    }
+    k
 }
 
 /// `L` floats of `v` from `at`, unchecked in release builds (as in `kernel`).
@@ -400,6 +449,7 @@ fn variants() -> Vec<(&'static str, bool, Build)> {
             pad: border.pad,
             rows: border.rows,
             cols: border.cols,
+            row: border.row,
             taps,
             bias,
         };
@@ -531,6 +581,26 @@ mod tests {
     /// EfficientNet-Lite's shapes at full and cut size (3×3 and 5×5, stride 1 and 2, tract's
     /// "same" padding, asymmetric at stride 2), a row exactly one block wide, odd sizes and
     /// odd and even left padding at stride 2, padding past the kernel.
+    /// The stride-2 split, vector and portable, at lengths around the 32-value steps.
+    #[test]
+    fn the_row_split_is_a_plain_deinterleave() {
+        for n in [0usize, 1, 2, 31, 32, 33, 63, 64, 65, 112, 225] {
+            let row: Vec<f32> = (0..n).map(|i| i as f32 + 0.5).collect();
+            let (want_e, want_o): (Vec<f32>, Vec<f32>) = (
+                row.iter().step_by(2).copied().collect(),
+                row.iter().skip(1).step_by(2).copied().collect(),
+            );
+            let mut e = vec![f32::NAN; n.div_ceil(2)];
+            let mut o = vec![f32::NAN; n / 2];
+            split(&row, &mut e, &mut o);
+            assert_eq!((&e, &o), (&want_e, &want_o), "{n}");
+            e.fill(f32::NAN);
+            o.fill(f32::NAN);
+            split_from(0, &row, &mut e, &mut o);
+            assert_eq!((&e, &o), (&want_e, &want_o), "{n}, portable");
+        }
+    }
+
     #[test]
     fn every_build_gives_the_channel_last_values() {
         type Case = (
