@@ -509,20 +509,39 @@ pub fn resize_bilinear_pil(src: &RgbImage, w: u32, h: u32) -> RgbImage {
 
 /// Appends the NCHW `f32` planes (value / 255) of a `size`×`size` RGB image to `out`.
 pub fn push_tensor(rgb: &RgbImage, out: &mut Vec<f32>) {
-    let (w, h) = rgb.dimensions();
-    let plane = (w * h) as usize;
+    let plane = rgb.width() as usize * rgb.height() as usize;
     let start = out.len();
     out.resize(start + 3 * plane, 0.0);
-    for (i, p) in rgb.pixels().enumerate() {
-        for c in 0..3 {
-            out[start + c * plane + i] = p.0[c] as f32 / 255.0;
-        }
+    // Zipped slices, not indices: no bounds check per value, and the loop vectorises.
+    let (r, gb) = out[start..].split_at_mut(plane);
+    let (g, b) = gb.split_at_mut(plane);
+    for (((p, r), g), b) in rgb.as_raw().chunks_exact(3).zip(r).zip(g).zip(b) {
+        *r = p[0] as f32 / 255.0;
+        *g = p[1] as f32 / 255.0;
+        *b = p[2] as f32 / 255.0;
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tensors_are_channel_planes_of_value_over_255_appended() {
+        let img = RgbImage::from_fn(5, 3, |x, y| image::Rgb([x as u8 * 50, y as u8 * 100, 255]));
+        let mut out = vec![7.0];
+        push_tensor(&img, &mut out);
+        assert_eq!(out.len(), 1 + 3 * 15);
+        assert_eq!(out[0], 7.0);
+        for (i, p) in img.pixels().enumerate() {
+            for c in 0..3 {
+                assert_eq!(
+                    out[1 + c * 15 + i].to_bits(),
+                    (p.0[c] as f32 / 255.0).to_bits()
+                );
+            }
+        }
+    }
 
     fn jpeg() -> Vec<u8> {
         let img = RgbImage::from_fn(32, 32, |x, y| image::Rgb([x as u8 * 8, y as u8 * 8, 128]));

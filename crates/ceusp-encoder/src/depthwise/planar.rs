@@ -356,7 +356,10 @@ fn split_avx512(row: &[f32], evens: &mut [f32], odds: &mut [f32]) -> usize {
         );
         // SAFETY: 32 floats read from `v`, 16 written to each of `e` and `o`.
         unsafe {
-            let (a, b) = (_mm512_loadu_ps(v.as_ptr()), _mm512_loadu_ps(v.as_ptr().add(LANES)));
+            let (a, b) = (
+                _mm512_loadu_ps(v.as_ptr()),
+                _mm512_loadu_ps(v.as_ptr().add(LANES)),
+            );
             _mm512_storeu_ps(e.as_mut_ptr(), _mm512_permutex2var_ps(a, even, b));
             _mm512_storeu_ps(o.as_mut_ptr(), _mm512_permutex2var_ps(a, odd, b));
         }
