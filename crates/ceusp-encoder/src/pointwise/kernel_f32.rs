@@ -217,21 +217,27 @@ mod x86 {
                 ((1u32 << n) - 1) as __mmask16
             });
             for tile in 0..m.div_ceil(R) {
-                let mut acc = [[_mm512_setzero_ps(); V512]; R];
                 let w = c.packed512.as_ptr().add(tile * k * R);
                 let xp = x.as_ptr().wrapping_add(p0);
+                // Six named rows of sums, each a fixed array updated by value: as one
+                // `[[__m512; 4]; 6]` indexed in loops, the compiler kept a stack copy
+                // that it zeroed (a memset) and spilled to once per tile.
+                let z = [_mm512_setzero_ps(); V512];
+                let (mut a0, mut a1, mut a2, mut a3, mut a4, mut a5) = (z, z, z, z, z, z);
                 for i in 0..k {
                     let row = xp.wrapping_add(i * pixels);
                     let xs: [__m512; V512] = core::array::from_fn(|v| {
                         _mm512_maskz_loadu_ps(masks[v], row.wrapping_add(16 * v))
                     });
-                    for (r, a) in acc.iter_mut().enumerate() {
-                        let wv = _mm512_set1_ps(*w.add(i * R + r));
-                        for v in 0..V512 {
-                            a[v] = _mm512_fmadd_ps(wv, xs[v], a[v]);
-                        }
-                    }
+                    let wi = w.add(i * R);
+                    a0 = fma_row(*wi, &xs, a0);
+                    a1 = fma_row(*wi.add(1), &xs, a1);
+                    a2 = fma_row(*wi.add(2), &xs, a2);
+                    a3 = fma_row(*wi.add(3), &xs, a3);
+                    a4 = fma_row(*wi.add(4), &xs, a4);
+                    a5 = fma_row(*wi.add(5), &xs, a5);
                 }
+                let acc = [a0, a1, a2, a3, a4, a5];
                 for (r, a) in acc.iter().enumerate() {
                     let o = tile * R + r;
                     if o >= m {
@@ -255,6 +261,24 @@ mod x86 {
                 }
             }
             p0 += block;
+        }
+    }
+
+    // `run512` names its six rows.
+    const _: () = assert!(AVX512_ROWS == 6 && V512 == 4);
+
+    /// One row of sums plus `w` times the pixels `xs`.
+    #[inline(always)]
+    fn fma_row(w: f32, xs: &[__m512; V512], a: [__m512; V512]) -> [__m512; V512] {
+        // SAFETY: only inlined into `run512`, whose CPU has AVX-512F.
+        unsafe {
+            let w = _mm512_set1_ps(w);
+            [
+                _mm512_fmadd_ps(w, xs[0], a[0]),
+                _mm512_fmadd_ps(w, xs[1], a[1]),
+                _mm512_fmadd_ps(w, xs[2], a[2]),
+                _mm512_fmadd_ps(w, xs[3], a[3]),
+            ]
         }
     }
 
