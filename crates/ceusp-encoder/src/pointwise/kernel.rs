@@ -517,10 +517,12 @@ mod vnni {
         let rows = (pw.m - tile * VNNI_ROWS).min(VNNI_ROWS);
         debug_assert!(packed.len() >= (block + B) * quads * 64);
         debug_assert_eq!(w.len(), quads * VNNI_ROWS);
-        let mut acc = [[_mm512_setzero_si512(); B]; VNNI_ROWS];
-        for (r, row) in acc.iter_mut().enumerate().take(rows) {
-            *row = [_mm512_set1_epi32(bias[tile * VNNI_ROWS + r]); B];
-        }
+        // Every row's sums start at its bias (0 past `m`), with no loop bound that is not
+        // a constant: a `take(rows)` here kept the sums in a stack array, zeroed per call.
+        let mut acc: [[__m512i; B]; VNNI_ROWS] = core::array::from_fn(|r| {
+            let b = if r < rows { bias[tile * VNNI_ROWS + r] } else { 0 };
+            [_mm512_set1_epi32(b); B]
+        });
         // SAFETY (the loads below): inside `packed` and `w` by the contract above.
         let base = unsafe { packed.as_ptr().add(block * quads * 64) };
         let wp = w.as_ptr();
@@ -538,7 +540,10 @@ mod vnni {
         }
         let zp = _mm512_set1_epi32(pw.zero_point);
         let (lo, hi) = (_mm512_set1_ps(-1e9), _mm512_set1_ps(1e9));
-        for (r, row) in acc.iter().enumerate().take(rows) {
+        for (r, row) in acc.iter().enumerate() {
+            if r >= rows {
+                continue;
+            }
             let m = tile * VNNI_ROWS + r;
             let scale = _mm512_set1_ps(pw.scale[m]);
             for (b, &a) in row.iter().enumerate() {
@@ -547,12 +552,15 @@ mod vnni {
                 let q = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
                 // `vpmovsdb`: the saturating narrowing, i.e. the clamp to i8.
                 let q8 = _mm512_cvtsepi32_epi8(_mm512_add_epi32(q, zp));
-                let mut bytes = [0i8; 16];
-                // SAFETY: 16 bytes into a 16-byte array.
-                unsafe { _mm_storeu_si128(bytes.as_mut_ptr() as *mut __m128i, q8) };
                 let start = (block + b) * VNNI_PIXELS;
                 let n = (pixels - start).min(VNNI_PIXELS);
-                out[m * pixels + start..m * pixels + start + n].copy_from_slice(&bytes[..n]);
+                // A masked store of the block's `n` bytes (a `copy_from_slice` of a
+                // run-time length was a `memcpy` call per 16 bytes).
+                let dst = &mut out[m * pixels + start..m * pixels + start + n];
+                let mask = (1u64 << n).wrapping_sub(1);
+                // SAFETY: the mask writes the first `n` bytes, all inside `dst` (the
+                // 512-bit form: AVX-512 BW alone, where the 128-bit one also needs VL).
+                unsafe { _mm512_mask_storeu_epi8(dst.as_mut_ptr(), mask, _mm512_castsi128_si512(q8)) };
             }
         }
     }
