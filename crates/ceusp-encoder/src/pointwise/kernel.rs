@@ -352,10 +352,16 @@ mod avx2 {
         let rows = (pw.m - tile * ROWS).min(ROWS);
         debug_assert!(packed.len() >= (block + B) * pairs * 2 * PIXELS);
         debug_assert_eq!(w.len(), pairs * ROWS);
-        let mut acc = [[_mm256_setzero_si256(); B]; ROWS];
-        for (r, row) in acc.iter_mut().enumerate().take(rows) {
-            *row = [_mm256_set1_epi32(pw.bias[tile * ROWS + r]); B];
-        }
+        // Every row's sums start at its bias (0 past `m`): no run-time loop bound here
+        // (a `take(rows)` kept the sums in a stack array zeroed per call).
+        let mut acc: [[__m256i; B]; ROWS] = core::array::from_fn(|r| {
+            let b = if r < rows {
+                pw.bias[tile * ROWS + r]
+            } else {
+                0
+            };
+            [_mm256_set1_epi32(b); B]
+        });
         let base = packed.as_ptr().add(block * pairs * 2 * PIXELS);
         let wp = w.as_ptr();
         for j in 0..pairs {
@@ -374,7 +380,10 @@ mod avx2 {
         }
         let zp = _mm256_set1_epi32(pw.zero_point);
         let (lo, hi) = (_mm256_set1_ps(-1e9), _mm256_set1_ps(1e9));
-        for (r, row) in acc.iter().enumerate().take(rows) {
+        for (r, row) in acc.iter().enumerate() {
+            if r >= rows {
+                continue;
+            }
             let m = tile * ROWS + r;
             let scale = _mm256_set1_ps(pw.scale[m]);
             for (b, &a) in row.iter().enumerate() {
@@ -385,8 +394,13 @@ mod avx2 {
                 let start = (block + b) * PIXELS;
                 let n = (pixels - start).min(PIXELS);
                 let dst = &mut out[m * pixels + start..m * pixels + start + n];
-                for (d, &v) in dst.iter_mut().zip(&bytes) {
-                    *d = v as i8;
+                if let Ok(dst) = <&mut [i8; PIXELS]>::try_from(&mut *dst) {
+                    // One 8-byte store (a loop of run-time length became a `memcpy`).
+                    *dst = bytes.map(|v| v as i8);
+                } else {
+                    for (d, &v) in dst.iter_mut().zip(&bytes) {
+                        *d = v as i8;
+                    }
                 }
             }
         }
@@ -520,7 +534,11 @@ mod vnni {
         // Every row's sums start at its bias (0 past `m`), with no loop bound that is not
         // a constant: a `take(rows)` here kept the sums in a stack array, zeroed per call.
         let mut acc: [[__m512i; B]; VNNI_ROWS] = core::array::from_fn(|r| {
-            let b = if r < rows { bias[tile * VNNI_ROWS + r] } else { 0 };
+            let b = if r < rows {
+                bias[tile * VNNI_ROWS + r]
+            } else {
+                0
+            };
             [_mm512_set1_epi32(b); B]
         });
         // SAFETY (the loads below): inside `packed` and `w` by the contract above.
@@ -560,7 +578,9 @@ mod vnni {
                 let mask = (1u64 << n).wrapping_sub(1);
                 // SAFETY: the mask writes the first `n` bytes, all inside `dst` (the
                 // 512-bit form: AVX-512 BW alone, where the 128-bit one also needs VL).
-                unsafe { _mm512_mask_storeu_epi8(dst.as_mut_ptr(), mask, _mm512_castsi128_si512(q8)) };
+                unsafe {
+                    _mm512_mask_storeu_epi8(dst.as_mut_ptr(), mask, _mm512_castsi128_si512(q8))
+                };
             }
         }
     }
