@@ -35,5 +35,5 @@ cargo +nightly miri test -p ceusp-edge --lib --no-default-features --features st
 if [ "${MIRI_KERNELS:-0}" != 0 ]; then
   echo "==> miri: the encoder's native kernels (baseline builds; tract is built for Miri once, not run)"
   cargo +nightly miri test -p ceusp-encoder --lib --target-dir "$MIRI_TARGET" -- \
-    depthwise::kernel:: depthwise::planar:: lut:: quantize::
+    depthwise::kernel:: depthwise::planar:: direct::kernel:: lut:: quantize::
 fi

@@ -83,6 +83,15 @@ def test_percentile_calibration_narrows_the_ranges(tiny_dataset, run, f32) -> No
         quantize(f32, run / "bad.onnx", images, calibrate="median")
 
 
+def test_float_first_keeps_the_leading_pointwise_convs_float(tiny_dataset, run, f32) -> None:
+    images = calibration_images(tiny_dataset, 64, 16)
+    every = sum(quantized_node_count(quantize(f32, run / "ff0.onnx", images, float_first=0)).values())
+    fewer = sum(quantized_node_count(quantize(f32, run / "ff3.onnx", images, float_first=3)).values())
+    assert fewer == every - 3
+    with pytest.raises(ValueError, match="float_first"):
+        quantize(f32, run / "bad.onnx", images, float_first=-1)
+
+
 def test_evaluate_cli_and_card(tiny_dataset, run, f32, tmp_path) -> None:
     metrics = evaluate.main(["--data", str(tiny_dataset), "--onnx", str(f32), "--out", str(tmp_path / "m.json")])
     assert metrics["queries"] == 12 and metrics["gallery"] == 72

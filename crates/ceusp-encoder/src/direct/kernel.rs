@@ -728,6 +728,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "minutes under Miri; the smaller cases run there")]
     fn an_efficientnet_stem_matches_the_definition() {
         // EfficientNet-Lite0's stem at 224² (3 → 32, 3×3, stride 2, padding 1), ReLU6.
         let g = geometry((3, 32), (224, 224), (3, 3), (1, 1), (1, 1), (2, 2));
@@ -808,7 +809,10 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig {
+            cases: if cfg!(miri) { 2 } else { 48 },
+            ..ProptestConfig::default()
+        })]
         #[test]
         fn random_geometries_match_the_definition(
             c_in in 1usize..=4, c_out in 1usize..=35, h in 1usize..24, w in 16usize..60,
