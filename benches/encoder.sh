@@ -100,8 +100,8 @@ print("Milliseconds per image. *1 thread*: median latency of one image at a time
       "*tract*: as `ceusp_encoder` runs it, with our graph rewrites "
       "(`crates/ceusp-encoder/src/rewrite.rs`) and native kernels (1×1 convs, quantized with their "
       "requantization and float with their bias and ReLU6; depthwise convs with their int8 ends or ReLU6s; "
-      "broadcast products; quantizer; lookup table: `crates/ceusp-encoder/src/pointwise.rs`, "
-      "`depthwise.rs`, `broadcast.rs`, `quantize.rs`, `lut.rs`); *stock*: tract's own `into_optimized` "
+      "the stem's direct conv; broadcast products; quantizer; lookup table: `crates/ceusp-encoder/src/pointwise.rs`, "
+      "`depthwise.rs`, `direct.rs`, `broadcast.rs`, `quantize.rs`, `lut.rs`); *stock*: tract's own `into_optimized` "
       "(`--stock-tract`).\n")
 print(f"| model | precision | tract, 1 thread | stock tract, 1 thread | onnxruntime, 1 thread "
       f"| tract, {cores} cores | stock tract, {cores} cores | onnxruntime, {cores} cores |")

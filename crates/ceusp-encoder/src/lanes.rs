@@ -1,4 +1,17 @@
-//! Vector-lane helpers the native int8 kernels share.
+//! Vector-lane helpers the native kernels share.
+
+/// `L` floats of `v` from `at`, unchecked in release builds (checked under
+/// `debug_assertions`, which the debug test run has on): a bounds check per tap cost the
+/// depthwise kernel 40 % of its time (measured, the bundled model's shapes).
+///
+/// Safety: `at + L <= v.len()`.
+#[allow(unsafe_code)]
+#[inline(always)]
+pub(crate) unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
+    debug_assert!(at + L <= v.len(), "lanes {at}+{L} of {}", v.len());
+    // SAFETY: in bounds (the caller's contract); `[f32; L]` has `f32`'s alignment.
+    unsafe { &*v.as_ptr().add(at).cast::<[f32; L]>() }
+}
 
 /// x86-64 (AVX2).
 #[cfg(target_arch = "x86_64")]

@@ -660,54 +660,25 @@ fn native_depthwise_with(
         return Ok(None);
     };
     let c = conv.input_channels();
-    let spec = &conv.pool_spec;
-    let fact = model.outlet_fact(node.inputs[0])?;
-    let (channels_last, batched) = match spec.data_format {
-        DataFormat::NCHW => (false, true),
-        DataFormat::NHWC => (true, true),
-        DataFormat::CHW => (false, false),
-        DataFormat::HWC => (true, false),
-    };
-    if fact.rank() != 3 + batched as usize {
-        return Ok(None);
-    }
-    let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
-    if spec.kernel_shape.len() != 2 || !ones(&spec.dilations) {
-        return Ok(None);
-    }
-    let (sy, sx) = match spec.strides.as_deref() {
-        None => (1, 1),
-        Some(&[sy, sx]) => (sy, sx),
-        Some(_) => return Ok(None),
-    };
-    let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
-    let (h, w, c_in) = match (channels_last, &dims[batched as usize..]) {
-        (false, &[Some(c), Some(h), Some(w)]) | (true, &[Some(h), Some(w), Some(c)]) => (h, w, c),
-        _ => return Ok(None),
-    };
-    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
-    let (Some(kernel), Some(bias)) = (konst(1)?, konst(2)?) else {
-        return Ok(None);
-    };
-    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
-    if c_in != c
-        || kernel.datum_type() != f32::datum_type()
-        || kernel.len() != c * kh * kw
-        || bias.datum_type() != f32::datum_type()
-        || !(bias.len() == c || bias.len() == 1)
-    {
-        return Ok(None);
-    }
-    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[sy, sx]);
-    let Some(geometry) = Geometry::strided(
-        c,
+    let Some(ConvShape {
+        batched,
+        channels_last,
+        c: c_in,
         h,
         w,
-        (kh, kw),
-        (pads[0].pad_before, pads[0].pad_after),
-        (pads[1].pad_before, pads[1].pad_after),
-        (sy, sx),
-    ) else {
+        kernel: (kh, kw),
+        strides: (sy, sx),
+        pads,
+        weights: kernel,
+        bias,
+    }) = conv_shape(model, node, conv)?
+    else {
+        return Ok(None);
+    };
+    if c_in != c || kernel.len() != c * kh * kw || !(bias.len() == c || bias.len() == 1) {
+        return Ok(None);
+    }
+    let Some(geometry) = Geometry::strided(c, h, w, (kh, kw), pads.0, pads.1, (sy, sx)) else {
         return Ok(None);
     };
     let kernel = kernel.try_as_plain_ram()?.as_slice::<f32>()?;
@@ -772,6 +743,84 @@ fn native_depthwise_with(
     Ok(Some((patch, planes)))
 }
 
+/// What the native conv rules read off a float 2-D conv node: its layout, the input map's
+/// size, the kernel, strides and zero padding, and its constant f32 weights and bias.
+struct ConvShape {
+    batched: bool,
+    channels_last: bool,
+    /// Input channels, as the map has them.
+    c: usize,
+    h: usize,
+    w: usize,
+    kernel: (usize, usize),
+    strides: (usize, usize),
+    /// `((top, bottom), (left, right))`.
+    pads: ((usize, usize), (usize, usize)),
+    weights: Arc<Tensor>,
+    bias: Arc<Tensor>,
+}
+
+/// `node`'s [`ConvShape`], or `None` for a conv the native ops do not take (dilated, not
+/// 2-D, a symbolic or mis-ranked input, non-constant or non-f32 weights or bias).
+fn conv_shape(model: &TypedModel, node: &TypedNode, conv: &Conv) -> TractResult<Option<ConvShape>> {
+    let spec = &conv.pool_spec;
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let (channels_last, batched) = match spec.data_format {
+        DataFormat::NCHW => (false, true),
+        DataFormat::NHWC => (true, true),
+        DataFormat::CHW => (false, false),
+        DataFormat::HWC => (true, false),
+    };
+    let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
+    if node.inputs.len() != 3
+        || fact.datum_type != f32::datum_type()
+        || fact.rank() != 3 + batched as usize
+        || spec.kernel_shape.len() != 2
+        || !ones(&spec.dilations)
+    {
+        return Ok(None);
+    }
+    let strides = match spec.strides.as_deref() {
+        None => (1, 1),
+        Some(&[sy, sx]) => (sy, sx),
+        Some(_) => return Ok(None),
+    };
+    let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
+    let (h, w, c) = match (channels_last, &dims[batched as usize..]) {
+        (false, &[Some(c), Some(h), Some(w)]) | (true, &[Some(h), Some(w), Some(c)]) => (h, w, c),
+        _ => return Ok(None),
+    };
+    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+    let (Some(weights), Some(bias)) = (konst(1)?, konst(2)?) else {
+        return Ok(None);
+    };
+    if weights.datum_type() != f32::datum_type() || bias.datum_type() != f32::datum_type() {
+        return Ok(None);
+    }
+    let kernel = (spec.kernel_shape[0], spec.kernel_shape[1]);
+    let p = spec.padding.compute(
+        &[h, w],
+        &[kernel.0, kernel.1],
+        &[1, 1],
+        &[strides.0, strides.1],
+    );
+    Ok(Some(ConvShape {
+        batched,
+        channels_last,
+        c,
+        h,
+        w,
+        kernel,
+        strides,
+        pads: (
+            (p[0].pad_before, p[0].pad_after),
+            (p[1].pad_before, p[1].pad_after),
+        ),
+        weights,
+        bias,
+    }))
+}
+
 /// The rule of the module docs: a float, ungrouped, undilated 2-D conv over at most
 /// [`direct::kernel::MAX_INPUT_CHANNELS`] channel-first channels with constant weights
 /// and bias (and output rows of at least one kernel block), with the clip behind folded
@@ -791,52 +840,31 @@ pub fn native_direct_conv(
     {
         return Ok(None);
     }
-    let spec = &conv.pool_spec;
-    let fact = model.outlet_fact(node.inputs[0])?;
-    let batched = match spec.data_format {
-        DataFormat::NCHW => true,
-        DataFormat::CHW => false,
-        DataFormat::NHWC | DataFormat::HWC => return Ok(None),
-    };
-    if fact.datum_type != f32::datum_type() || fact.rank() != 3 + batched as usize {
-        return Ok(None);
-    }
-    let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
-    if spec.kernel_shape.len() != 2 || !ones(&spec.dilations) {
-        return Ok(None);
-    }
-    let (sy, sx) = match spec.strides.as_deref() {
-        None => (1, 1),
-        Some(&[sy, sx]) => (sy, sx),
-        Some(_) => return Ok(None),
-    };
-    let dims: Vec<Option<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
-    let &[Some(c_in), Some(h), Some(w)] = &dims[batched as usize..] else {
+    let Some(ConvShape {
+        batched,
+        channels_last: false,
+        c: c_in,
+        h,
+        w,
+        kernel: (kh, kw),
+        strides,
+        pads,
+        weights: kernel,
+        bias,
+    }) = conv_shape(model, node, conv)?
+    else {
         return Ok(None);
     };
-    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
-    let (Some(kernel), Some(bias)) = (konst(1)?, konst(2)?) else {
-        return Ok(None);
-    };
-    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
     let c_out = conv.output_channels();
     if c_in != conv.input_channels()
-        || kernel.datum_type() != f32::datum_type()
         || kernel.len() != c_out * c_in * kh * kw
-        || bias.datum_type() != f32::datum_type()
         || !(bias.len() == c_out || bias.len() == 1)
     {
         return Ok(None);
     }
-    let pads = spec.padding.compute(&[h, w], &[kh, kw], &[1, 1], &[sy, sx]);
-    let Some(geometry) = direct::Geometry::new(
-        (c_in, c_out),
-        (h, w),
-        (kh, kw),
-        (pads[0].pad_before, pads[0].pad_after),
-        (pads[1].pad_before, pads[1].pad_after),
-        (sy, sx),
-    ) else {
+    let Some(geometry) =
+        direct::Geometry::new((c_in, c_out), (h, w), (kh, kw), pads.0, pads.1, strides)
+    else {
         return Ok(None);
     };
     // The weights as `c_out × c_in × kh × kw`.
@@ -870,7 +898,7 @@ pub fn native_direct_conv(
     };
     let conv = DirectConv::new(geometry, &weights, bias, clip).map_err(|e| format_err!("{e:?}"))?;
     let op = NativeDirectConv { conv, batched };
-    match op.output_facts(&[fact]) {
+    match op.output_facts(&[model.outlet_fact(node.inputs[0])?]) {
         Ok(facts)
             if facts[0].datum_type == model.outlet_fact(last)?.datum_type
                 && facts[0].shape == model.outlet_fact(last)?.shape => {}

@@ -16,6 +16,8 @@
 //! unchecked (checked under `debug_assertions`, which the debug test run has on), and the
 //! target-feature variants are called after the CPU reported the feature.
 
+use crate::lanes::lanes;
+
 /// One depthwise convolution over one `H×W×C` image (no dilation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Geometry {
@@ -425,17 +427,6 @@ unsafe fn channels<const FMA: bool, const WIDE: bool, const P: usize>(
         unsafe { block::<FMA, 1, P>(g, s, out, (oy, ox, cb), dy, dx) };
         cb += 1;
     }
-}
-
-/// `L` lanes of `v` from `at`, unchecked in release builds: a bounds check per tap cost
-/// 40 % of the kernel's time (measured, bundled model's shapes).
-///
-/// Safety: `at + L <= v.len()`.
-#[inline(always)]
-unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
-    debug_assert!(at + L <= v.len(), "lanes {at}+{L} of {}", v.len());
-    // SAFETY: in bounds (the caller's contract); `[f32; L]` has `f32`'s alignment.
-    unsafe { &*v.as_ptr().add(at).cast::<[f32; L]>() }
 }
 
 /// Channels `cb..cb+L` of output pixels `(oy, ox..ox+P)`, over taps `dy.0..dy.1 ×

@@ -22,6 +22,7 @@
 
 use super::ends::Clip;
 use super::kernel::{isa, Geometry, Isa, SizeError};
+use crate::lanes::lanes;
 
 /// Output columns per vector block.
 const LANES: usize = 16;
@@ -366,16 +367,6 @@ fn split_avx512(row: &[f32], evens: &mut [f32], odds: &mut [f32]) -> usize {
         k += LANES;
     }
     k
-}
-
-/// `L` floats of `v` from `at`, unchecked in release builds (as in `kernel`).
-///
-/// Safety: `at + L <= v.len()`.
-#[inline(always)]
-unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
-    debug_assert!(at + L <= v.len(), "lanes {at}+{L} of {}", v.len());
-    // SAFETY: in bounds (the caller's contract); `[f32; L]` has `f32`'s alignment.
-    unsafe { &*v.as_ptr().add(at).cast::<[f32; L]>() }
 }
 
 /// Output rows `oy..oy+R`, columns `ox..ox+LANES`, over all taps of the padded plane, into

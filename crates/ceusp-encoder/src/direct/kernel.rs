@@ -12,11 +12,12 @@
 //! The sums are exactly the ones tract's im2col + matmul computes: per output, from +0,
 //! one fused multiply-add per tap in `(c_in, ky, kx)` order, the zero padding included,
 //! then the bias added and the clip applied. So the bits are tract's on every CPU that
-//! runs a vector build (its matmul kernels fuse too); [`reference`] is that definition.
+//! runs a vector build (its matmul kernels fuse too); [`reference()`] is that definition.
 //! The loop body is portable Rust compiled with AVX-512 or AVX2 + FMA (picked at run
 //! time) and for the build's baseline.
 
 use crate::depthwise::Clip;
+use crate::lanes::lanes;
 
 /// Output columns per block.
 pub const LANES: usize = 16;
@@ -548,17 +549,6 @@ fn baseline<const S: usize>(c: &DirectConv, pad: &[f32], out: &mut [f32]) {
         // SAFETY: `each_block` passes outputs inside the image, whose taps lie in `pad`.
         unsafe { outputs::<NARROW, S>(c, weights, pad, shape, out, co, oy, ox) }
     })
-}
-
-/// `L` floats of `v` from `at`, unchecked in release builds (checked under debug
-/// assertions).
-///
-/// Safety: `at + L <= v.len()`.
-#[inline(always)]
-unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
-    debug_assert!(at + L <= v.len(), "lanes {at}+{L} of {}", v.len());
-    // SAFETY: in bounds (the caller's contract); `[f32; L]` has `f32`'s alignment.
-    unsafe { &*v.as_ptr().add(at).cast::<[f32; L]>() }
 }
 
 /// Output channels `co..co+G` (those below `c_out`), row `oy`, columns `ox..ox+LANES`:

@@ -282,8 +282,23 @@ fn wire_depthwise_strided(
     k: usize,
     stride: usize,
 ) -> OutletId {
-    let kernel = m.add_const("k", random(&[c, 1, k, k], 99, 0.5)).unwrap();
-    let bias = m.add_const("b", random(&[c], 98, 1.0)).unwrap();
+    wire_conv(m, x, (c, c, c), k, stride)
+}
+
+/// A `k×k` conv of `ci` to `co` channels in `group` groups on `x` (`f32 [1, ci, h, w]`),
+/// padding `k / 2`, the given stride, random weights and bias.
+fn wire_conv(
+    m: &mut TypedModel,
+    x: OutletId,
+    (ci, co, group): (usize, usize, usize),
+    k: usize,
+    stride: usize,
+) -> OutletId {
+    let seed = if group > 1 { 99 } else { 97 };
+    let kernel = m
+        .add_const("k", random(&[co, ci / group, k, k], seed, 0.5))
+        .unwrap();
+    let bias = m.add_const("b", random(&[co], seed - 1, 1.0)).unwrap();
     let p = k / 2;
     let conv = Conv {
         pool_spec: PoolSpec {
@@ -292,14 +307,15 @@ fn wire_depthwise_strided(
             padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
             dilations: None,
             strides: (stride > 1).then(|| tvec![stride, stride]),
-            input_channels: c,
-            output_channels: c,
+            input_channels: ci,
+            output_channels: co,
         },
         kernel_fmt: KernelFormat::OIHW,
-        group: c,
+        group,
         q_params: None,
     };
-    m.wire_node("dwconv", conv, &[x, kernel, bias]).unwrap()[0]
+    let name = if group > 1 { "dwconv" } else { "conv" };
+    m.wire_node(name, conv, &[x, kernel, bias]).unwrap()[0]
 }
 
 /// A float MobileNet-style block on `x` (`f32 [1,4,h,w]`): 1×1 conv to 12 channels with
@@ -796,36 +812,6 @@ fn another_pass_list_is_a_typed_error() {
     assert!(e.to_string().contains("placed for"), "{e}");
 }
 
-/// A full conv over few input channels on `x` (`f32 [1, ci, h, w]`): `co` outputs, `k×k`,
-/// padding `k / 2`, the given stride.
-fn wire_full_conv(
-    m: &mut TypedModel,
-    x: OutletId,
-    ci: usize,
-    co: usize,
-    k: usize,
-    stride: usize,
-) -> OutletId {
-    let kernel = m.add_const("k", random(&[co, ci, k, k], 97, 0.5)).unwrap();
-    let bias = m.add_const("b", random(&[co], 96, 1.0)).unwrap();
-    let p = k / 2;
-    let conv = Conv {
-        pool_spec: PoolSpec {
-            data_format: DataFormat::NCHW,
-            kernel_shape: tvec![k, k],
-            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
-            dilations: None,
-            strides: (stride > 1).then(|| tvec![stride, stride]),
-            input_channels: ci,
-            output_channels: co,
-        },
-        kernel_fmt: KernelFormat::OIHW,
-        group: 1,
-        q_params: None,
-    };
-    m.wire_node("conv", conv, &[x, kernel, bias]).unwrap()[0]
-}
-
 /// The stem (3 → 32, 3×3, stride 2, ReLU6 behind) and a CBAM-style 7×7 over two maps
 /// run as `NativeDirectConv` with tract's very bits (its sums in its order); more input
 /// channels, or rows narrower than a block, stay tract's.
@@ -843,7 +829,7 @@ fn native_direct_conv_on_a_stem() {
     ] {
         let mut model = TypedModel::default();
         let x = model.add_source("x", f32::fact([1, ci, h, w])).unwrap();
-        let mut y = wire_full_conv(&mut model, x, ci, co, k, stride);
+        let mut y = wire_conv(&mut model, x, (ci, co, 1), k, stride);
         if relu6 {
             y = wire_relu6(&mut model, "act", y);
         }
@@ -859,7 +845,7 @@ fn native_direct_conv_on_a_stem() {
     for (ci, w) in [(5, 40), (3, 15)] {
         let mut model = TypedModel::default();
         let x = model.add_source("x", f32::fact([1, ci, 12, w])).unwrap();
-        let y = wire_full_conv(&mut model, x, ci, 8, 3, 1);
+        let y = wire_conv(&mut model, x, (ci, 8, 1), 3, 1);
         model.select_output_outlets(&[y]).unwrap();
         against_stock(&model, rule, |a| a.native_direct_conv, 0, 4.0, 0.0);
     }
