@@ -17,15 +17,16 @@
 //! Variants, picked at run time:
 //! - **AVX-512**: tiles of [`AVX512_ROWS`] channels × 4 registers of 16 pixels, the last
 //!   register masked at the image's end;
-//! - **AVX2 + FMA**: tiles of [`AVX2_ROWS`] channels × 3 registers of 8 pixels, masked
-//!   loads and stores at the end;
+//! - **AVX2 + FMA**: tiles of [`AVX2_ROWS`] channels × 2 registers of 8 pixels, masked
+//!   loads and stores at the end (at 4 × 3 the 12 sums, 3 inputs, the broadcast weight
+//!   and AVX2's 3 mask registers did not fit the 16, and the sums spilled every step);
 //! - the baseline (every other CPU) is the plain loop with `f32::mul_add`.
 
 /// Output channels per tile of the AVX-512 kernel (24 accumulators).
 pub const AVX512_ROWS: usize = 6;
 
 /// Output channels per tile of the AVX2 kernel (12 accumulators).
-pub const AVX2_ROWS: usize = 4;
+pub const AVX2_ROWS: usize = 6;
 
 /// One float 1×1 convolution, its weights packed for the kernels when it is built.
 #[derive(Clone, Debug)]
@@ -197,7 +198,7 @@ mod x86 {
     use core::arch::x86_64::*;
 
     const V512: usize = 4;
-    const V256: usize = 3;
+    const V256: usize = 2;
 
     // Pointers past a row's end are formed with `wrapping_add` and only dereferenced
     // under a mask that leaves those lanes alone.
