@@ -22,7 +22,7 @@
 
 use super::ends::Clip;
 use super::kernel::{isa, Geometry, Isa, SizeError};
-use crate::lanes::lanes;
+use crate::lanes::{lanes, split};
 
 /// Output columns per vector block.
 const LANES: usize = 16;
@@ -314,61 +314,6 @@ fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
     }
 }
 
-/// `row`'s even elements into `evens`, odd ones into `odds` (`⌈n/2⌉` and `⌊n/2⌋` long).
-#[inline(always)]
-fn split(row: &[f32], evens: &mut [f32], odds: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if matches!(isa(), Isa::Avx512) {
-        // SAFETY: the CPU has AVX-512F; `split_avx512` bounds its steps by the slices.
-        let k = unsafe { split_avx512(row, evens, odds) };
-        return split_from(k, row, evens, odds);
-    }
-    split_from(0, row, evens, odds)
-}
-
-/// [`split`] from pair `k` on, element by element (the portable build, and the rest of a
-/// vector one).
-#[inline(always)]
-fn split_from(k: usize, row: &[f32], evens: &mut [f32], odds: &mut [f32]) {
-    let pairs = row.len() / 2;
-    for k in k..pairs {
-        evens[k] = row[2 * k];
-        odds[k] = row[2 * k + 1];
-    }
-    if row.len() % 2 == 1 {
-        evens[pairs] = row[2 * pairs];
-    }
-}
-
-/// [`split`]'s first 16-pair steps with two permutes each; returns the pairs done.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn split_avx512(row: &[f32], evens: &mut [f32], odds: &mut [f32]) -> usize {
-    use core::arch::x86_64::*;
-    let pairs = (row.len() / 2).min(evens.len()).min(odds.len());
-    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
-    let mut k = 0;
-    while k + LANES <= pairs {
-        let v: &[f32; 2 * LANES] = row[2 * k..2 * k + 2 * LANES].try_into().unwrap();
-        let (e, o): (&mut [f32; LANES], &mut [f32; LANES]) = (
-            (&mut evens[k..k + LANES]).try_into().unwrap(),
-            (&mut odds[k..k + LANES]).try_into().unwrap(),
-        );
-        // SAFETY: 32 floats read from `v`, 16 written to each of `e` and `o`.
-        unsafe {
-            let (a, b) = (
-                _mm512_loadu_ps(v.as_ptr()),
-                _mm512_loadu_ps(v.as_ptr().add(LANES)),
-            );
-            _mm512_storeu_ps(e.as_mut_ptr(), _mm512_permutex2var_ps(a, even, b));
-            _mm512_storeu_ps(o.as_mut_ptr(), _mm512_permutex2var_ps(a, odd, b));
-        }
-        k += LANES;
-    }
-    k
-}
-
 /// Output rows `oy..oy+R`, columns `ox..ox+LANES`, over all taps of the padded plane, into
 /// `sums` (`out_h×out_w`).
 ///
@@ -575,26 +520,6 @@ mod tests {
     /// EfficientNet-Lite's shapes at full and cut size (3×3 and 5×5, stride 1 and 2, tract's
     /// "same" padding, asymmetric at stride 2), a row exactly one block wide, odd sizes and
     /// odd and even left padding at stride 2, padding past the kernel.
-    /// The stride-2 split, vector and portable, at lengths around the 32-value steps.
-    #[test]
-    fn the_row_split_is_a_plain_deinterleave() {
-        for n in [0usize, 1, 2, 31, 32, 33, 63, 64, 65, 112, 225] {
-            let row: Vec<f32> = (0..n).map(|i| i as f32 + 0.5).collect();
-            let (want_e, want_o): (Vec<f32>, Vec<f32>) = (
-                row.iter().step_by(2).copied().collect(),
-                row.iter().skip(1).step_by(2).copied().collect(),
-            );
-            let mut e = vec![f32::NAN; n.div_ceil(2)];
-            let mut o = vec![f32::NAN; n / 2];
-            split(&row, &mut e, &mut o);
-            assert_eq!((&e, &o), (&want_e, &want_o), "{n}");
-            e.fill(f32::NAN);
-            o.fill(f32::NAN);
-            split_from(0, &row, &mut e, &mut o);
-            assert_eq!((&e, &o), (&want_e, &want_o), "{n}, portable");
-        }
-    }
-
     #[test]
     fn every_build_gives_the_channel_last_values() {
         type Case = (

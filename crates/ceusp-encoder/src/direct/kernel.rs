@@ -17,7 +17,7 @@
 //! time) and for the build's baseline.
 
 use crate::depthwise::Clip;
-use crate::lanes::lanes;
+use crate::lanes::{lanes, split};
 
 /// Output columns per block.
 pub const LANES: usize = 16;
@@ -360,17 +360,12 @@ impl Scratch {
                     } else {
                         (p1, p0)
                     };
-                    let (first, second) = (
-                        &mut first[at + g.pad_left / 2..],
-                        &mut second[at + g.pad_left.div_ceil(2)..],
+                    let (e0, o0) = (at + g.pad_left / 2, at + g.pad_left.div_ceil(2));
+                    split(
+                        src,
+                        &mut first[e0..e0 + width.div_ceil(2)],
+                        &mut second[o0..o0 + width / 2],
                     );
-                    for (k, pair) in src.chunks_exact(2).enumerate() {
-                        first[k] = pair[0];
-                        second[k] = pair[1];
-                    }
-                    if width % 2 == 1 {
-                        first[width / 2] = src[width - 1];
-                    }
                 }
             }
         }
