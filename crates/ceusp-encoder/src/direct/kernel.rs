@@ -283,8 +283,9 @@ impl DirectConv {
         self.run_on(isa(), x, out, scratch)
     }
 
-    /// [`Self::run`] on a named build (tests: every build this CPU has).
-    pub fn run_on(
+    /// [`Self::run`] on a named build (tests: every build this CPU has). Private: a
+    /// build the CPU lacks would execute instructions it does not have.
+    fn run_on(
         &self,
         isa: Isa,
         x: &[f32],
