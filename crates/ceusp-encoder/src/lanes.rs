@@ -13,6 +13,33 @@ pub(crate) unsafe fn lanes<const L: usize>(v: &[f32], at: usize) -> &[f32; L] {
     unsafe { &*v.as_ptr().add(at).cast::<[f32; L]>() }
 }
 
+/// `row` as image columns `pad_left..` of one row of a stride-2 padded plane: `phases`
+/// holds its two column phases of `phase_len` floats each, and the row starts at `at` in
+/// both. Padded column `c` is column `c / 2` of phase `c % 2`, so even image columns go to
+/// phase `pad_left % 2` from column `pad_left / 2`, odd ones to the other phase from
+/// `(pad_left + 1) / 2`.
+pub(crate) fn split_into_phases(
+    row: &[f32],
+    phases: &mut [f32],
+    phase_len: usize,
+    at: usize,
+    pad_left: usize,
+) {
+    let (first, second) = phases.split_at_mut(phase_len);
+    let (evens, odds) = if pad_left.is_multiple_of(2) {
+        (first, second)
+    } else {
+        (second, first)
+    };
+    let (e0, o0) = (at + pad_left / 2, at + pad_left.div_ceil(2));
+    let n = row.len();
+    split(
+        row,
+        &mut evens[e0..e0 + n.div_ceil(2)],
+        &mut odds[o0..o0 + n / 2],
+    );
+}
+
 /// `row`'s even elements into `evens`, odd ones into `odds` (`⌈n/2⌉` and `⌊n/2⌋` long):
 /// the column split of the planar kernels at stride 2.
 #[allow(unsafe_code)]

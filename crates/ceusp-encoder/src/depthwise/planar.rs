@@ -22,7 +22,7 @@
 
 use super::ends::Clip;
 use super::kernel::{isa, Geometry, Isa, SizeError};
-use crate::lanes::{lanes, split};
+use crate::lanes::{lanes, split_into_phases};
 
 /// Output columns per vector block.
 const LANES: usize = 16;
@@ -264,27 +264,14 @@ fn image<const FMA: bool, const S: usize, T: Copy, U, L, St>(
                 *d = load(v);
             }
         } else {
-            // Even image columns go to phase `pad_left % 2` from column `pad_left / 2`,
-            // odd ones to the other phase from `(pad_left + 1) / 2`: the row through the
-            // input end first (one contiguous pass), then split (with the end inside
-            // the split, or a fixed-size split, the compiler emitted scalar moves).
-            let (first, second) = pad.split_at_mut(phase_len);
-            let (evens, odds) = if g.pad_left.is_multiple_of(2) {
-                (first, second)
-            } else {
-                (second, first)
-            };
-            let e0 = at + g.pad_left / 2;
-            let o0 = at + g.pad_left.div_ceil(2);
-            let (evens, odds) = (
-                &mut evens[e0..e0 + width.div_ceil(2)],
-                &mut odds[o0..o0 + width / 2],
-            );
+            // The row through the input end first (one contiguous pass), then split
+            // (with the end inside the split, or a fixed-size split, the compiler
+            // emitted scalar moves).
             let row = &mut row[..width];
             for (d, &v) in row.iter_mut().zip(src) {
                 *d = load(v);
             }
-            split(row, evens, odds);
+            split_into_phases(row, &mut pad[..2 * phase_len], phase_len, at, g.pad_left);
         }
     }
     let pad: &[f32] = pad;

@@ -17,7 +17,7 @@
 //! time) and for the build's baseline.
 
 use crate::depthwise::Clip;
-use crate::lanes::{lanes, split};
+use crate::lanes::{lanes, split_into_phases};
 
 /// Output columns per block.
 pub const LANES: usize = 16;
@@ -354,19 +354,7 @@ impl Scratch {
                 if g.stride_w == 1 {
                     dst[at + g.pad_left..][..width].copy_from_slice(src);
                 } else {
-                    // Even padded columns to phase 0, odd to phase 1.
-                    let (p0, p1) = dst.split_at_mut(phase);
-                    let (first, second) = if g.pad_left.is_multiple_of(2) {
-                        (p0, p1)
-                    } else {
-                        (p1, p0)
-                    };
-                    let (e0, o0) = (at + g.pad_left / 2, at + g.pad_left.div_ceil(2));
-                    split(
-                        src,
-                        &mut first[e0..e0 + width.div_ceil(2)],
-                        &mut second[o0..o0 + width / 2],
-                    );
+                    split_into_phases(src, dst, phase, at, g.pad_left);
                 }
             }
         }
