@@ -17,12 +17,17 @@ use ceusp_sim::{generate_dataset, DatasetSpec, Preset};
 
 /// The same locations rendered twice: nadir north-up (no tilt, no yaw) and oblique.
 fn twin(name: &str, oblique: bool, relief: Relief) -> PathBuf {
+    twin_at(name, oblique, relief, 256)
+}
+
+/// [`twin`] with frames of `drone_px` pixels across.
+fn twin_at(name: &str, oblique: bool, relief: Relief, drone_px: u32) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
     let mut spec = DatasetSpec::preset(Preset::Default, 23);
     spec.relief = relief;
     spec.train = 2;
     spec.test = 12;
-    spec.drone_px = 256;
+    spec.drone_px = drone_px;
     spec.track_heading = false;
     if oblique {
         spec.oblique_deg = Some((45.0, 45.0));
@@ -209,4 +214,58 @@ fn over_the_surface_model_the_seen_ground_matches_the_satellite_tile() {
         "the surface model should undo the relief: {o:.3} vs {f:.3}"
     );
     assert!(h > 0.02 && h < 0.4, "hidden share {h:.3}");
+}
+
+/// On flat ground what is left between a rectified 45° frame and the nadir one is the
+/// far side's resolution: seen on a model grid of `cells` px, a camera with twice the
+/// pixels (frame px per cell at the coarsest point from below 1 to about 1, as
+/// `GroundView::frame_px_per_cell` predicts) gives a rectified view closer to the nadir
+/// view of the same ground.
+#[test]
+fn twice_the_pixels_resolve_the_far_side_of_a_rectified_frame() {
+    let cells = 112;
+    let at = |px: u32| -> (f64, f64) {
+        let nadir = Split::denseuav(&twin_at(
+            &format!("rectify-nadir-flat-{px}"),
+            false,
+            Relief::Flat,
+            px,
+        ))
+        .unwrap();
+        let dir = twin_at(
+            &format!("rectify-oblique-flat-{px}"),
+            true,
+            Relief::Flat,
+            px,
+        );
+        let oblique = Split::denseuav(&dir).unwrap();
+        let poses = PoseTable::read(&dir.join("pose.csv")).unwrap();
+        let (mut ncc_sum, mut density) = (0.0, Vec::new());
+        for (n, o) in nadir.queries.iter().zip(&oblique.queries) {
+            let pose = poses.get(&o.path).unwrap();
+            let img = preprocess::load(&o.path).unwrap();
+            let (warped, view) =
+                preprocess::rectified(&img, &pose.pose, &pose.camera, RectifyOptions::default())
+                    .unwrap();
+            density.push(view.frame_px_per_cell(cells).unwrap());
+            let grid = |i: image::RgbImage| {
+                preprocess::rgb_resized(&image::DynamicImage::ImageRgb8(i), cells).into_raw()
+            };
+            let reference = grid(preprocess::load(&n.path).unwrap().to_rgb8());
+            ncc_sum += ncc(&grid(warped), &reference);
+        }
+        density.sort_by(f64::total_cmp);
+        let mean = ncc_sum / nadir.queries.len() as f64;
+        let median = density[density.len() / 2];
+        println!("{px} px frames on a {cells}² grid: NCC {mean:.4}, frame px per cell (median) {median:.3}");
+        (mean, median)
+    };
+    let (coarse, coarse_density) = at(256);
+    let (fine, fine_density) = at(512);
+    assert!(
+        coarse_density < 0.6 && fine_density > 0.9,
+        "{coarse_density:.3} / {fine_density:.3}"
+    );
+    // Measured: NCC 0.920 at 256 px (0.48 frame px per cell), 0.941 at 512 (0.96).
+    assert!(fine > coarse + 0.01, "{fine:.4} vs {coarse:.4}");
 }

@@ -134,6 +134,48 @@ impl GroundView {
         self.footprint_m / self.out_px as f64
     }
 
+    /// How finely the frame samples the footprint cut into `cells`×`cells` cells (the
+    /// model's input grid): frame pixels per cell along the coarsest direction, at the
+    /// worst of a 9 × 9 lattice of footprint points (the far edge of an oblique view).
+    /// Below 1 the warp has to invent detail there: the camera needs more pixels, a
+    /// smaller off-nadir angle or a smaller footprint. Nadir frames of the footprint give
+    /// `frame width / cells`.
+    pub fn frame_px_per_cell(&self, cells: u32) -> Result<f64, RectifyError> {
+        if cells == 0 {
+            return Err(RectifyError::BadFootprint);
+        }
+        let cell = self.footprint_m / cells as f64;
+        // Central differences a hundredth of a cell wide, scaled to one cell.
+        let h = cell / 100.0;
+        let half = self.footprint_m / 2.0;
+        let mut worst = f64::INFINITY;
+        for a in 0..SAMPLING_LATTICE {
+            for b in 0..SAMPLING_LATTICE {
+                let t = |k: usize| (k as f64 / (SAMPLING_LATTICE - 1) as f64 - 0.5) * 2.0 * half;
+                let (e, n) = (self.centre.0 + t(a), self.centre.1 + t(b));
+                let d = |de: f64, dn: f64| -> Result<(f64, f64), RectifyError> {
+                    let p = self.pixel_of_ground(e + de, n + dn)?;
+                    let q = self.pixel_of_ground(e - de, n - dn)?;
+                    let k = cell / (2.0 * h);
+                    Ok(((p.0 - q.0) * k, (p.1 - q.1) * k))
+                };
+                let (east, north) = (d(h, 0.0)?, d(0.0, h)?);
+                // The smaller singular value of the 2 × 2 Jacobian [east north].
+                let sum = east.0 * east.0 + east.1 * east.1 + north.0 * north.0 + north.1 * north.1;
+                let det = libm::fabs(east.0 * north.1 - east.1 * north.0);
+                let root = libm::sqrt((sum * sum - 4.0 * det * det).max(0.0));
+                let largest = libm::sqrt((sum + root) / 2.0);
+                let smallest = if largest > 0.0 { det / largest } else { 0.0 };
+                worst = worst.min(smallest);
+            }
+        }
+        if worst.is_finite() {
+            Ok(worst)
+        } else {
+            Err(RectifyError::NonFinite)
+        }
+    }
+
     /// Where the image-centre ground point (the footprint's centre) lies relative to the
     /// drone's nadir point: (east, north), metres.
     pub fn centre_offset_m(&self) -> (f64, f64) {
@@ -372,6 +414,44 @@ mod tests {
     use crate::geo::haversine_m;
     use rand_xoshiro::rand_core::{Rng as _, SeedableRng as _};
     use rand_xoshiro::SplitMix64;
+    #[test]
+    fn frame_pixels_per_cell_nadir_oblique_and_frame_size() {
+        let agl = 90.0;
+        let view = |px: u32, pitch: f64| {
+            let c = CameraModel::from_hfov(px, px, 77.32).unwrap();
+            let p = GimbalPose {
+                pitch_deg: pitch,
+                ..GimbalPose::nadir(agl)
+            };
+            GroundView::new(&c, &p, px as f64 * agl / c.fx, px).unwrap()
+        };
+        // Looking straight down at its own footprint: the frame's width per cell.
+        let nadir = view(512, -90.0).frame_px_per_cell(224).unwrap();
+        assert!((nadir - 512.0 / 224.0).abs() < 1e-6, "{nadir}");
+        // At 45° the far edge is coarsest: at most the along-range density at its centre
+        // (1.8 heights out, 15.95° below the axis), v = f·tan(θ − 45°).
+        let oblique = view(512, -45.0).frame_px_per_cell(224).unwrap();
+        let f = 256.0 / (77.32f64 / 2.0).to_radians().tan();
+        let (x, cell) = (1.8 * agl, 1.6 * agl / 224.0);
+        let phi = (x / agl).atan() - core::f64::consts::FRAC_PI_4;
+        let along = f / (phi.cos() * phi.cos()) * agl / (agl * agl + x * x) * cell;
+        assert!(
+            oblique <= along + 1e-9 && oblique > 0.8 * along,
+            "{oblique} vs {along}"
+        );
+        assert!(oblique < 1.0 && nadir > 2.0);
+        // Twice the pixels on the same field of view: twice the density everywhere.
+        let twice = view(1024, -45.0).frame_px_per_cell(224).unwrap();
+        assert!(
+            (twice - 2.0 * oblique).abs() < 1e-6 * twice,
+            "{twice} vs {oblique}"
+        );
+        assert_eq!(
+            view(512, -45.0).frame_px_per_cell(0),
+            Err(RectifyError::BadFootprint)
+        );
+    }
+
     #[test]
     fn nadir_axes_on_a_non_square_frame() {
         let c = cam();
@@ -825,6 +905,9 @@ mod tests {
                     }
                     let (oe, on) = view.centre_offset_m();
                     prop_assert!(oe.is_finite() && on.is_finite());
+                    if let Ok(d) = view.frame_px_per_cell(out) {
+                        prop_assert!(d.is_finite() && d >= 0.0);
+                    }
                 }
             }
 

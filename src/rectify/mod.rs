@@ -74,6 +74,10 @@ const MAX_UNDISTORT_ITERATIONS: u32 = 100;
 /// Points sampled along each image edge for the horizon check (corners included).
 const EDGE_SAMPLES: u32 = 8;
 
+/// Footprint points per side at which [`GroundView::frame_px_per_cell`] looks for the
+/// coarsest sampling (edges and corners included).
+const SAMPLING_LATTICE: usize = 9;
+
 /// Fractional bits of the bilinear weights: source positions are quantised to 1/1024 px.
 pub const WEIGHT_BITS: u32 = 10;
 

@@ -69,6 +69,14 @@ fn eval_and_locate_re_rank_over_the_sims_surface_model() {
         "--json",
     ]));
     let run: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let sampling = &run["rectified_sampling"];
+    assert_eq!(sampling["queries"], run["queries"], "{sampling}");
+    let (min, median) = (
+        sampling["min"].as_f64().unwrap(),
+        sampling["median"].as_f64().unwrap(),
+    );
+    assert!(0.0 < min && min <= median && median < 1.0, "{sampling}");
+    assert_eq!(sampling["below_one"], run["queries"]);
     let configs = run["configs"].as_array().unwrap();
     let reranked: Vec<&serde_json::Value> = configs
         .iter()
@@ -145,6 +153,9 @@ fn eval_and_locate_re_rank_over_the_sims_surface_model() {
     for f in &fixes {
         assert_eq!(f["rectified"], true, "{f}");
         assert!(f["score"].as_f64().unwrap().is_finite());
+        // Small sim frames at 45°: far below one frame pixel per input pixel.
+        let sampling = f["frame_px_per_input_px"].as_f64().unwrap();
+        assert!(sampling > 0.0 && sampling < 1.0, "{f}");
     }
 
     // A surface model needs poses; an RGB image or a missing file is no surface model.

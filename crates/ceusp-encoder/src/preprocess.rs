@@ -392,13 +392,24 @@ fn plan(
 ) -> Result<(RgbImage, GroundView), EncoderError> {
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
-    let camera = CameraModel::parse_spec(camera, w, h).map_err(rectify_error)?;
+    Ok((rgb, view_of_frame(w, h, pose, camera, options)?))
+}
+
+/// The rectification plan [`rectified`] makes for a `width`×`height` frame (no pixels
+/// needed: e.g. to check [`GroundView::frame_px_per_cell`] from an image header).
+pub fn view_of_frame(
+    width: u32,
+    height: u32,
+    pose: &GimbalPose,
+    camera: &str,
+    options: RectifyOptions,
+) -> Result<GroundView, EncoderError> {
+    let camera = CameraModel::parse_spec(camera, width, height).map_err(rectify_error)?;
     let footprint = options
         .footprint_m
-        .unwrap_or(w as f64 * pose.agl_m / camera.fx);
-    let out_px = options.out_px.unwrap_or(w.min(h));
-    let view = GroundView::new(&camera, pose, footprint, out_px).map_err(rectify_error)?;
-    Ok((rgb, view))
+        .unwrap_or(width as f64 * pose.agl_m / camera.fx);
+    let out_px = options.out_px.unwrap_or(width.min(height));
+    GroundView::new(&camera, pose, footprint, out_px).map_err(rectify_error)
 }
 
 /// 8-bit RGB of any decoded image, resized to `size`×`size` unless already that size.

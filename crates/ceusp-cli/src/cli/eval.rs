@@ -145,8 +145,46 @@ pub struct EvalRun {
     pub errors_m: Vec<Vec<f64>>,
     /// Position-shift robustness (only `ceusp report`).
     pub shifts: Vec<ShiftRow>,
+    /// With `--pose`: how finely the query frames sample their rectified footprints.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rectified_sampling: Option<Sampling>,
     /// Seconds the evaluation took.
     pub seconds: f64,
+}
+
+/// Frame pixels per model-input pixel at each posed query's coarsest footprint point
+/// ([`GroundView::frame_px_per_cell`](ceusp_edge::rectify::GroundView::frame_px_per_cell)):
+/// below 1 the rectified view's far side is upsampled, detail the encoder cannot get.
+#[derive(Clone, Debug, Serialize)]
+pub struct Sampling {
+    /// The model input's side, px (the cells of the footprint).
+    pub input_px: u32,
+    /// Queries planned.
+    pub queries: usize,
+    /// Median over those queries.
+    pub median: f64,
+    /// The lowest.
+    pub min: f64,
+    /// Queries below 1.
+    pub below_one: usize,
+}
+
+impl Sampling {
+    /// The summary of `values` (unplannable frames left out), `None` if there are none.
+    pub fn of(values: &[Option<f64>], input_px: u32) -> Option<Sampling> {
+        let mut v: Vec<f64> = values.iter().flatten().copied().collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        Some(Sampling {
+            input_px,
+            queries: v.len(),
+            median: v[v.len() / 2],
+            min: v[0],
+            below_one: v.iter().filter(|&&x| x < 1.0).count(),
+        })
+    }
 }
 
 fn median_latency_ms(
@@ -240,6 +278,7 @@ pub fn evaluate(
     let f32_path = bundled_or(&args.model, BUNDLED_F32);
     let int8_path = bundled_or(&args.model_int8, BUNDLED_INT8);
     let mut models = Vec::new();
+    let mut rectified_sampling = None;
     let mut descriptors = Vec::new();
     for (precision, path) in [("f32", &f32_path), ("int8", &int8_path)] {
         let enc = open_encoder(path, args.size)?;
@@ -256,6 +295,18 @@ pub fn evaluate(
             rectify,
             &format!("{precision} q"),
         )?;
+        if let (Some(poses), None) = (&poses, &rectified_sampling) {
+            let cells = enc.contract().size;
+            let values = eval::rectified_sampling(&split.queries, poses, options, cells);
+            rectified_sampling = Sampling::of(&values, cells);
+            if let Some(s) = &rectified_sampling {
+                eprintln!(
+                    "  rectified: frame px per input px at the footprint's coarsest point: \
+                     median {:.2}, min {:.2}; {} of {} queries below 1",
+                    s.median, s.min, s.below_one, s.queries
+                );
+            }
+        }
         let (g, ips_g) = encode(&enc, &split.gallery, None, &format!("{precision} g"))?;
         eprintln!("  encoded ({:.0} s)", t0.elapsed().as_secs_f64());
         let median_ms = median_latency_ms(&enc, &split.queries[0].path, 30)?;
@@ -408,6 +459,7 @@ pub fn evaluate(
         centred_cosine,
         errors_m,
         shifts: shift_rows,
+        rectified_sampling,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }

@@ -89,10 +89,12 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
             // The match is the ground seen at the image centre; the drone is offset
             // from it by the camera's tilt.
             let drone = view.as_ref().map(|v| v.drone_position(fix.position));
-            Ok((fix, drone))
+            let cells = encoder.contract().size;
+            let sampling = view.and_then(|v| v.frame_px_per_cell(cells).ok());
+            Ok((fix, drone, sampling))
         });
         match result {
-            Ok((fix, drone)) if args.json => println!(
+            Ok((fix, drone, sampling)) if args.json => println!(
                 "{}",
                 serde_json::json!({
                     "image": path.display().to_string(),
@@ -101,6 +103,7 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                     "drone_lat": drone.unwrap_or(fix.position).lat_deg(),
                     "drone_lon": drone.unwrap_or(fix.position).lon_deg(),
                     "rectified": drone.is_some(),
+                    "frame_px_per_input_px": sampling,
                     "best_tile": fix.best_tile,
                     "best_lat": fix.best_position.lat_deg(),
                     "best_lon": fix.best_position.lon_deg(),
@@ -110,8 +113,8 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                     "model_matches_table": matches_table,
                 })
             ),
-            Ok((fix, drone)) => println!(
-                "{}: {:.7}, {:.7}  tile {} (score {:.4}, confidence {:.4}, {} tiles averaged){}",
+            Ok((fix, drone, sampling)) => println!(
+                "{}: {:.7}, {:.7}  tile {} (score {:.4}, confidence {:.4}, {} tiles averaged){}{}",
                 path.display(),
                 fix.position.lat_deg(),
                 fix.position.lon_deg(),
@@ -121,6 +124,12 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                 fix.support,
                 drone
                     .map(|d| format!("; drone at {:.7}, {:.7}", d.lat_deg(), d.lon_deg()))
+                    .unwrap_or_default(),
+                sampling
+                    .map(|s| format!(
+                        "; {s:.2} frame px per input px at the footprint's coarsest point{}",
+                        if s < 1.0 { " (under-resolved)" } else { "" }
+                    ))
                     .unwrap_or_default()
             ),
             Err(e) => {

@@ -203,6 +203,27 @@ pub fn encode_items_rectified(
         .collect()
 }
 
+/// How finely each posed item's frame samples its rectified footprint on the model's
+/// `cells`×`cells` input grid ([`GroundView::frame_px_per_cell`](ceusp_edge::rectify::GroundView::frame_px_per_cell)),
+/// from the image headers alone; `None` where the header or the plan fails (the encoding
+/// reports those).
+pub fn rectified_sampling(
+    items: &[Item],
+    poses: &ceusp_sim::dataset::PoseTable,
+    options: ceusp_encoder::preprocess::RectifyOptions,
+    cells: u32,
+) -> Vec<Option<f64>> {
+    items
+        .par_iter()
+        .map(|it| {
+            let pose = poses.get(&it.path)?;
+            let (w, h) = image::image_dimensions(&it.path).ok()?;
+            let view = preprocess::view_of_frame(w, h, &pose.pose, &pose.camera, options).ok()?;
+            view.frame_px_per_cell(cells).ok()
+        })
+        .collect()
+}
+
 /// The one encoding loop of the evaluations: for each element, its file (`path`) is
 /// loaded, resized to the model's input, altered by `edit` (a shift, a blur) and encoded;
 /// both cores in parallel, results in order. `progress` gets the count done so far.
