@@ -70,7 +70,7 @@ fn eval_and_locate_re_rank_over_the_sims_surface_model() {
     ]));
     let run: serde_json::Value = serde_json::from_str(&json).unwrap();
     let sampling = &run["rectified_sampling"];
-    assert_eq!(sampling["queries"], run["queries"], "{sampling}");
+    assert_eq!(sampling["frames"], run["queries"], "{sampling}");
     let (min, median) = (
         sampling["min"].as_f64().unwrap(),
         sampling["median"].as_f64().unwrap(),
@@ -235,6 +235,8 @@ fn eval_and_locate_re_rank_over_the_sims_surface_model() {
         serde_json::from_str(&fs::read_to_string(flight.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["dsm_rerank"], 3, "{summary}");
     assert_eq!(summary["rectified"], true);
+    let sampling = summary["rectified_sampling"]["median"].as_f64().unwrap();
+    assert!(sampling > 0.0 && sampling.is_finite(), "{summary}");
     // Frames matched as shot have no pose to place on the surface.
     let as_shot = fly(&["--ignore-attitude"]);
     assert!(!as_shot.status.success());

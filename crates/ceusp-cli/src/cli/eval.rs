@@ -152,20 +152,20 @@ pub struct EvalRun {
     pub seconds: f64,
 }
 
-/// Frame pixels per model-input pixel at each posed query's coarsest footprint point
+/// Frame pixels per model-input pixel at each posed frame's coarsest footprint point
 /// ([`GroundView::frame_px_per_cell`](ceusp_edge::rectify::GroundView::frame_px_per_cell)):
 /// below 1 the rectified view's far side is upsampled, detail the encoder cannot get.
 #[derive(Clone, Debug, Serialize)]
 pub struct Sampling {
     /// The model input's side, px (the cells of the footprint).
     pub input_px: u32,
-    /// Queries planned.
-    pub queries: usize,
-    /// Median over those queries.
+    /// Frames planned.
+    pub frames: usize,
+    /// Median over those frames.
     pub median: f64,
     /// The lowest.
     pub min: f64,
-    /// Queries below 1.
+    /// Frames below 1.
     pub below_one: usize,
 }
 
@@ -179,7 +179,7 @@ impl Sampling {
         v.sort_by(f64::total_cmp);
         Some(Sampling {
             input_px,
-            queries: v.len(),
+            frames: v.len(),
             median: v[v.len() / 2],
             min: v[0],
             below_one: v.iter().filter(|&&x| x < 1.0).count(),
@@ -303,7 +303,7 @@ pub fn evaluate(
                 eprintln!(
                     "  rectified: frame px per input px at the footprint's coarsest point: \
                      median {:.2}, min {:.2}; {} of {} queries below 1",
-                    s.median, s.min, s.below_one, s.queries
+                    s.median, s.min, s.below_one, s.frames
                 );
             }
         }

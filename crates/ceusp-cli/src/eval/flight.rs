@@ -204,6 +204,9 @@ pub struct EncodedFrame {
     /// relative to the drone, metres east and north. `None`: the frame is matched as
     /// shot, and its fix is the drone's position.
     pub ground_offset_m: Option<(f64, f64)>,
+    /// For a rectified frame: frame pixels per model-input pixel at its footprint's
+    /// coarsest point ([`GroundView::frame_px_per_cell`](ceusp_edge::rectify::GroundView::frame_px_per_cell)).
+    pub frame_px_per_input_px: Option<f64>,
 }
 
 /// How [`encode_frames`] treats frames with a gimbal attitude.
@@ -233,16 +236,17 @@ pub fn encode_frames(
         .par_iter()
         .map(|f| {
             let img = preprocess::load_frame(&f.path)?;
-            let (img, ground_offset_m) = match (&f.pose, attitude) {
+            let (img, ground_offset_m, frame_px_per_input_px) = match (&f.pose, attitude) {
                 (Some(p), Attitude::Rectify(options)) => {
                     let (rgb, view) = preprocess::rectified(&img, &p.pose, &p.camera, options)
                         .map_err(|e| e.with_path(&f.path))?;
                     (
                         image::DynamicImage::ImageRgb8(rgb),
                         Some(view.centre_offset_m()),
+                        view.frame_px_per_cell(size).ok(),
                     )
                 }
-                _ => (img, None),
+                _ => (img, None, None),
             };
             let mut rgb = preprocess::rgb_resized(&img, size);
             if spoil.as_ref().is_some_and(|r| r.contains(&f.index)) {
@@ -253,6 +257,7 @@ pub fn encode_frames(
             Ok(EncodedFrame {
                 descriptor,
                 ground_offset_m,
+                frame_px_per_input_px,
             })
         })
         .collect()
@@ -681,6 +686,7 @@ mod tests {
         EncodedFrame {
             descriptor,
             ground_offset_m: None,
+            frame_px_per_input_px: None,
         }
     }
 
@@ -697,6 +703,7 @@ mod tests {
         let looked_ahead = EncodedFrame {
             descriptor: vec![0.0, 1.0, 0.0, 0.0],
             ground_offset_m: Some((0.0, north)),
+            frame_px_per_input_px: None,
         };
         let run = fly(
             &table,
