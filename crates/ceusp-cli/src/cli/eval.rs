@@ -185,6 +185,15 @@ impl Sampling {
             below_one: v.iter().filter(|&&x| x < 1.0).count(),
         })
     }
+
+    /// One line for the log, counting `what` (queries, frames).
+    pub fn line(&self, what: &str) -> String {
+        format!(
+            "rectified: frame px per input px at the footprint's coarsest point: median {:.2}, \
+             min {:.2}; {} of {} {what} below 1",
+            self.median, self.min, self.below_one, self.frames
+        )
+    }
 }
 
 fn median_latency_ms(
@@ -300,11 +309,7 @@ pub fn evaluate(
             let values = eval::rectified_sampling(&split.queries, poses, options, cells);
             rectified_sampling = Sampling::of(&values, cells);
             if let Some(s) = &rectified_sampling {
-                eprintln!(
-                    "  rectified: frame px per input px at the footprint's coarsest point: \
-                     median {:.2}, min {:.2}; {} of {} queries below 1",
-                    s.median, s.min, s.below_one, s.frames
-                );
+                eprintln!("  {}", s.line("queries"));
             }
         }
         let (g, ips_g) = encode(&enc, &split.gallery, None, &format!("{precision} g"))?;

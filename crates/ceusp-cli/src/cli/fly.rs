@@ -185,11 +185,7 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let sampling: Vec<Option<f64>> = d.iter().map(|e| e.frame_px_per_input_px).collect();
     let sampling = super::eval::Sampling::of(&sampling, encoder.contract().size);
     if let Some(s) = &sampling {
-        eprintln!(
-            "rectified: frame px per input px at the footprint's coarsest point: median {:.2}, \
-             min {:.2}; {} of {} frames below 1",
-            s.median, s.min, s.below_one, s.frames
-        );
+        eprintln!("{}", s.line("frames"));
     }
     json["rectified_sampling"] = serde_json::json!(sampling);
     json["dsm_rerank"] = serde_json::json!(dsm.as_ref().map(|_| args.surface.rerank));
