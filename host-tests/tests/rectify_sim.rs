@@ -224,7 +224,7 @@ fn over_the_surface_model_the_seen_ground_matches_the_satellite_tile() {
 #[test]
 fn twice_the_pixels_resolve_the_far_side_of_a_rectified_frame() {
     let cells = 112;
-    let at = |px: u32| -> (f64, f64) {
+    let at = |px: u32| -> (f64, f64, f64) {
         let nadir = Split::denseuav(&twin_at(
             &format!("rectify-nadir-flat-{px}"),
             false,
@@ -240,7 +240,7 @@ fn twice_the_pixels_resolve_the_far_side_of_a_rectified_frame() {
         );
         let oblique = Split::denseuav(&dir).unwrap();
         let poses = PoseTable::read(&dir.join("pose.csv")).unwrap();
-        let (mut ncc_sum, mut density) = (0.0, Vec::new());
+        let (mut ncc_sum, mut ncc_twice_sum, mut density) = (0.0, 0.0, Vec::new());
         for (n, o) in nadir.queries.iter().zip(&oblique.queries) {
             let pose = poses.get(&o.path).unwrap();
             let img = preprocess::load(&o.path).unwrap();
@@ -248,24 +248,41 @@ fn twice_the_pixels_resolve_the_far_side_of_a_rectified_frame() {
                 preprocess::rectified(&img, &pose.pose, &pose.camera, RectifyOptions::default())
                     .unwrap();
             density.push(view.frame_px_per_cell(cells).unwrap());
+            // The same view warped on twice the model's grid, as the surface re-rank
+            // warps each candidate (`--rerank-px`'s default), not at the frame's size.
+            let twice = RectifyOptions {
+                out_px: Some(2 * cells),
+                ..RectifyOptions::default()
+            };
+            let (warped_twice, _) =
+                preprocess::rectified(&img, &pose.pose, &pose.camera, twice).unwrap();
             let grid = |i: image::RgbImage| {
                 preprocess::rgb_resized(&image::DynamicImage::ImageRgb8(i), cells).into_raw()
             };
             let reference = grid(preprocess::load(&n.path).unwrap().to_rgb8());
             ncc_sum += ncc(&grid(warped), &reference);
+            ncc_twice_sum += ncc(&grid(warped_twice), &reference);
         }
         density.sort_by(f64::total_cmp);
         let mean = ncc_sum / nadir.queries.len() as f64;
+        let mean_twice = ncc_twice_sum / nadir.queries.len() as f64;
         let median = density[density.len() / 2];
-        println!("{px} px frames on a {cells}² grid: NCC {mean:.4}, frame px per cell (median) {median:.3}");
-        (mean, median)
+        println!(
+            "{px} px frames on a {cells}² grid: NCC {mean:.4} ({mean_twice:.4} warped at \
+             {} px), frame px per cell (median) {median:.3}",
+            2 * cells
+        );
+        (mean, median, mean_twice)
     };
-    let (coarse, coarse_density) = at(256);
-    let (fine, fine_density) = at(512);
+    let (coarse, coarse_density, _) = at(256);
+    let (fine, fine_density, fine_twice) = at(512);
     assert!(
         coarse_density < 0.6 && fine_density > 0.9,
         "{coarse_density:.3} / {fine_density:.3}"
     );
     // Measured: NCC 0.920 at 256 px (0.48 frame px per cell), 0.941 at 512 (0.96).
     assert!(fine > coarse + 0.01, "{fine:.4} vs {coarse:.4}");
+    // Warping a frame of 4.6× the grid on 2× the grid keeps what the pixels resolved
+    // (measured: NCC 0.9402 against 0.9406 warped at the frame's 512 px).
+    assert!(fine_twice > fine - 0.005, "{fine_twice:.4} vs {fine:.4}");
 }

@@ -222,8 +222,9 @@ pub struct SurfaceArgs {
     /// frame rectified over the heights at each, the ground it could not see masked.
     #[arg(long)]
     pub dsm: Option<std::path::PathBuf>,
-    /// Candidates re-scored over the surface model per frame.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=256))]
+    /// Candidates re-scored over the surface model per frame (`locate` and `fly`: at most
+    /// 32).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=256))]
     pub rerank: u32,
     /// Each re-scored candidate ranks by the mean of its surface score and its flat-ground
     /// score, the latter with this weight (0: the surface score alone).
@@ -234,6 +235,11 @@ pub struct SurfaceArgs {
     /// farther apart than a few metres.
     #[arg(long, default_value_t = 0.0, value_parser = num::non_negative)]
     pub dsm_search_m: f64,
+    /// Side of each surface view before the resize to the model's input, pixels
+    /// (default: twice the model's input side; 0: the frame's shorter side, as the flat
+    /// rectification).
+    #[arg(long)]
+    pub rerank_px: Option<u32>,
 }
 
 impl SurfaceArgs {
@@ -252,11 +258,13 @@ impl SurfaceArgs {
         }
     }
 
-    /// The re-rank over `dsm` these arguments ask for, at most `max_k` candidates.
+    /// The re-rank over `dsm` these arguments ask for, at most `max_k` candidates, for a
+    /// model of `input_px`² input.
     pub fn rerank<'a>(
         &self,
         dsm: &'a ceusp_cli::imagery::Dsm,
         max_k: usize,
+        input_px: u32,
     ) -> ceusp_cli::eval::relief::SurfaceRerank<'a> {
         ceusp_cli::eval::relief::SurfaceRerank {
             dsm,
@@ -264,6 +272,11 @@ impl SurfaceArgs {
             flat_weight: self.flat_weight as f32,
             search_m: self.dsm_search_m,
             misplace_m: 0.0,
+            warp_px: match self.rerank_px {
+                Some(0) => None,
+                Some(px) => Some(px),
+                None => Some(2 * input_px),
+            },
         }
     }
 }

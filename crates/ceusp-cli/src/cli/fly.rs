@@ -83,7 +83,7 @@ pub struct FlyArgs {
     /// Model input side (default: read from the model).
     #[arg(long)]
     pub size: Option<u32>,
-    /// Re-rank each posed frame's candidates over a surface model (at most 16).
+    /// Re-rank each posed frame's candidates over a surface model (at most 32).
     #[command(flatten)]
     pub surface: SurfaceArgs,
     /// The model/table check.
@@ -158,7 +158,9 @@ pub fn run(args: FlyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let run = match &dsm {
         Some(dsm) => {
             let surface = flight::FlightSurface {
-                rerank: args.surface.rerank(dsm, flight::TOP_K),
+                rerank: args
+                    .surface
+                    .rerank(dsm, flight::RERANK_POOL, encoder.contract().size),
                 encoder: &encoder,
                 options: RectifyOptions {
                     footprint_m: args.footprint_m,

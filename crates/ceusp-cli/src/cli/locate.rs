@@ -11,7 +11,10 @@ use clap::Args;
 use super::common::{open_encoder, ModelTableArgs, PoseArgs, SurfaceArgs};
 
 /// Candidates the localizer sees per frame.
-const K: usize = 16;
+const K: usize = eval::flight::TOP_K;
+
+/// Candidates a frame's search keeps: the most `--rerank` scores again.
+const POOL: usize = eval::flight::RERANK_POOL;
 
 /// `ceusp locate --model M --table T IMAGE…`.
 #[derive(Debug, Args)]
@@ -35,7 +38,7 @@ pub struct LocateArgs {
     /// matched ground point and the drone.
     #[command(flatten)]
     pub pose: PoseArgs,
-    /// Re-rank the candidates over a surface model (at most 16 per frame).
+    /// Re-rank the candidates over a surface model (at most 32 per frame).
     #[command(flatten)]
     pub surface: SurfaceArgs,
     /// The model/table check.
@@ -51,7 +54,9 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
     let (poses, options) = args.pose.load()?;
     let encoder = open_encoder(&args.model, args.size)?;
     let dsm = args.surface.load(poses.is_some())?;
-    let rerank = dsm.as_ref().map(|dsm| args.surface.rerank(dsm, K));
+    let rerank = dsm
+        .as_ref()
+        .map(|dsm| args.surface.rerank(dsm, POOL, encoder.contract().size));
     let localizer = Localizer::default();
     let mut failures = 0;
     for path in &args.images {
@@ -76,7 +81,7 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
         let result = encoded.and_then(|(d, posed)| {
             let (codes, scale) = eval::query_code(&table, &d).map_err(|e| e.to_string())?;
             let q = ceusp_edge::descriptor::Query::new(&codes, scale).map_err(|e| e.to_string())?;
-            let mut top: TopK<K> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
+            let mut top: TopK<POOL> = top_k(&table, &q, None).map_err(|e| e.to_string())?;
             if let (Some(rerank), Some((_, pose))) = (&rerank, &posed) {
                 let img = ceusp_encoder::preprocess::load_frame(path).map_err(|e| e.to_string())?;
                 let posed = (&pose.pose, pose.camera.as_str(), options);
@@ -85,7 +90,9 @@ pub fn run(args: LocateArgs) -> Result<(), Box<dyn std::error::Error>> {
                     .map_err(|e| e.to_string())?;
             }
             let view = posed.map(|(v, _)| v);
-            let fix = localizer.fix(&top).map_err(|e| e.to_string())?;
+            let fix = localizer
+                .fix(&top[..top.len().min(K)])
+                .map_err(|e| e.to_string())?;
             // The match is the ground seen at the image centre; the drone is offset
             // from it by the camera's tilt.
             let drone = view.as_ref().map(|v| v.drone_position(fix.position));

@@ -48,6 +48,10 @@ use rayon::prelude::*;
 /// Matches the localizer sees per frame.
 pub const TOP_K: usize = 16;
 
+/// Matches a frame's search keeps, the most a surface re-rank can score again; the
+/// localizer sees the best [`TOP_K`] of them after it.
+pub const RERANK_POOL: usize = 32;
+
 /// Bins of the confidence calibration (over `[0, CALIBRATION_MAX]`).
 pub const CALIBRATION_BINS: usize = 20;
 /// Upper end of the calibrated confidence range (cosine margin; larger values share
@@ -440,7 +444,7 @@ fn fly_with(
             None => None,
         };
         let mut scored = Vec::new();
-        let mut rerank = |top: TopK<TOP_K>| -> Result<TopK<TOP_K>, EvalError> {
+        let mut rerank = |top: TopK<RERANK_POOL>| -> Result<TopK<RERANK_POOL>, EvalError> {
             match (posed, &img) {
                 (Some((s, p)), Some(img)) => s.rerank.rescore_matches(
                     s.encoder,
@@ -453,8 +457,9 @@ fn fly_with(
                 _ => Ok(top),
             }
         };
-        let full: TopK<TOP_K> = rerank(top_k(&table, &q.as_query(), None)?)?;
-        let raw = opts.localizer.fix(&full).ok().map(to_drone);
+        let seen = |top: &TopK<RERANK_POOL>| top.len().min(TOP_K);
+        let full = rerank(top_k(&table, &q.as_query(), None)?)?;
+        let raw = opts.localizer.fix(&full[..seen(&full)]).ok().map(to_drone);
         tracker.predict(f.time_s, odometry)?;
         let window = tracker.search_window();
         let windowed = match window {
@@ -464,8 +469,8 @@ fn fly_with(
                     centre: offset(w.centre, ground),
                     ..w
                 };
-                let top: TopK<TOP_K> = rerank(top_k(&table, &q.as_query(), Some(&on_ground))?)?;
-                opts.localizer.fix(&top).ok().map(to_drone)
+                let top = rerank(top_k(&table, &q.as_query(), Some(&on_ground))?)?;
+                opts.localizer.fix(&top[..seen(&top)]).ok().map(to_drone)
             }
         };
         let t = match (window, full.first()) {

@@ -87,6 +87,11 @@ pub struct SurfaceRerank<'a> {
     /// its tile centre, in a direction drawn per query and candidate (what the spacing of
     /// a table's tiles leaves between a frame's true centre and the nearest tile).
     pub misplace_m: f64,
+    /// Side of each surface view before the resize to the model's input, pixels (`None`:
+    /// the frame's shorter side, as the flat rectification). The surface warp costs per
+    /// output pixel, so a 1024-px frame warped at its own size spends most of a
+    /// candidate's time on pixels the resize then averages away.
+    pub warp_px: Option<u32>,
 }
 
 impl SurfaceRerank<'_> {
@@ -99,6 +104,10 @@ impl SurfaceRerank<'_> {
         (pose, camera, options): Posed<'_>,
         place: GeoPoint,
     ) -> Result<(Vec<f32>, f64), EvalError> {
+        let options = RectifyOptions {
+            out_px: self.warp_px.or(options.out_px),
+            ..options
+        };
         let v = rectified_at(self.dsm, img, (pose, camera, options), place)?;
         Ok((encoder.encode(&DynamicImage::ImageRgb8(v.rgb))?, v.hidden))
     }
