@@ -108,8 +108,14 @@ pub(super) fn apply(m: &Mat3, v: [f64; 3]) -> [f64; 3] {
     ]
 }
 
-/// Euclidean norm without overflow for large components.
+/// Euclidean norm without overflow for large components. One square root where the sum
+/// of squares is a normal float (every per-pixel ray); `hypot` only where it is not, since
+/// two `hypot`s per pixel were a quarter of a surface re-rank's time.
 pub(super) fn norm3(v: [f64; 3]) -> f64 {
+    let squares = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    if squares.is_finite() && squares >= f64::MIN_POSITIVE {
+        return libm::sqrt(squares);
+    }
     libm::hypot(libm::hypot(v[0], v[1]), v[2])
 }
 
@@ -123,6 +129,34 @@ pub(super) fn below_horizon(d: [f64; 3]) -> bool {
 mod tests {
     use super::super::test_support::pose;
     use super::*;
+
+    #[test]
+    fn norm3_is_the_hypot_norm_to_the_last_bits_at_any_scale() {
+        let reference = |v: [f64; 3]| libm::hypot(libm::hypot(v[0], v[1]), v[2]);
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut unit = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for scale in [1e-300, 1e-160, 1e-3, 1.0, 80.0, 1e6, 1e160, 1e300] {
+            for _ in 0..1000 {
+                let v = [unit() * scale, unit() * scale, unit() * scale];
+                let (got, want) = (norm3(v), reference(v));
+                assert!(
+                    (got - want).abs() <= 4.0 * f64::EPSILON * want,
+                    "{v:?}: {got} vs {want}"
+                );
+            }
+        }
+        assert_eq!(norm3([3.0, 4.0, 12.0]), 13.0);
+        assert_eq!(norm3([0.0; 3]), 0.0);
+        assert_eq!(norm3([f64::MAX, f64::MAX, 0.0]), f64::INFINITY);
+        assert!(norm3([f64::NAN, 1.0, 1.0]).is_nan());
+        assert_eq!(norm3([f64::INFINITY, f64::NAN, 0.0]), f64::INFINITY);
+    }
+
     #[test]
     fn rotation_convention() {
         // Nadir, north-up: image right = east, image down = south, axis = down.
