@@ -235,9 +235,9 @@ pub struct SurfaceArgs {
     /// farther apart than a few metres.
     #[arg(long, default_value_t = 0.0, value_parser = num::non_negative)]
     pub dsm_search_m: f64,
-    /// Side of each surface view before the resize to the model's input, pixels
-    /// (default: twice the model's input side; 0: the frame's shorter side, as the flat
-    /// rectification).
+    /// Side of each surface view before the resize to the model's input, pixels, at most
+    /// the frame's shorter side (default: twice the model's input side; 0: the frame's
+    /// shorter side, as the flat rectification).
     #[arg(long)]
     pub rerank_px: Option<u32>,
 }

@@ -87,8 +87,8 @@ pub struct SurfaceRerank<'a> {
     /// its tile centre, in a direction drawn per query and candidate (what the spacing of
     /// a table's tiles leaves between a frame's true centre and the nearest tile).
     pub misplace_m: f64,
-    /// Side of each surface view before the resize to the model's input, pixels (`None`:
-    /// the frame's shorter side, as the flat rectification). The surface warp costs per
+    /// Side of each surface view before the resize to the model's input, pixels, at most
+    /// the frame's shorter side (`None`: that side, as the flat rectification). The surface warp costs per
     /// output pixel, so a 1024-px frame warped at its own size spends most of a
     /// candidate's time on pixels the resize then averages away.
     pub warp_px: Option<u32>,
@@ -104,8 +104,10 @@ impl SurfaceRerank<'_> {
         (pose, camera, options): Posed<'_>,
         place: GeoPoint,
     ) -> Result<(Vec<f32>, f64), EvalError> {
+        // Never finer than the frame itself: that would only upsample it.
+        let frame_px = img.width().min(img.height());
         let options = RectifyOptions {
-            out_px: self.warp_px.or(options.out_px),
+            out_px: self.warp_px.map(|px| px.min(frame_px)).or(options.out_px),
             ..options
         };
         let v = rectified_at(self.dsm, img, (pose, camera, options), place)?;
