@@ -355,12 +355,12 @@ pub fn evaluate(
         }
     }
     if let (Some(dsm), Some(poses)) = (args.surface.load(poses.is_some())?, poses.as_ref()) {
-        let input_px = descriptors.first().map_or(224, |d| d.1.contract().size);
-        let rerank = SurfaceRerank {
-            misplace_m: args.dsm_misplace_m,
-            ..args.surface.rerank(&dsm, usize::MAX, input_px)
-        };
         for (precision, enc, _, q, g) in &descriptors {
+            // Each model's surface views on twice its own input.
+            let rerank = SurfaceRerank {
+                misplace_m: args.dsm_misplace_m,
+                ..args.surface.rerank(&dsm, usize::MAX, enc.contract().size)
+            };
             let pb = bar(split.queries.len(), &format!("{precision} dsm"));
             let ranking = rerank.rerank_exact(enc, &split, (poses, options), q, g, &|n| {
                 pb.set_position(n as u64)
