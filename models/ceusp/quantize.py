@@ -48,8 +48,10 @@ STANDARD_DOMAINS = {"", "ai.onnx"}
 # percentile by -0.2 to +0.7 (models/README.md, "int8"); entropy wrote the very file
 # min/max did. ConvNeXt keeps min/max (not re-measured).
 RECIPES: dict[str, dict] = {
-    "convnext": {"per_channel": False, "activation_symmetric": True, "float_first": 0, "calibrate": "minmax"},
-    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 6, "calibrate": "percentile"},
+    "convnext": {"per_channel": False, "activation_symmetric": True, "float_first": 0, "calibrate": "minmax",
+                 "depthwise": False},
+    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 6, "calibrate": "percentile",
+                          "depthwise": False},
 }
 
 # How activation ranges are read off the calibration images (onnxruntime's calibrators).
@@ -63,16 +65,48 @@ def recipe_for(model: onnx.ModelProto) -> str:
 
 def pointwise_nodes(model: onnx.ModelProto) -> list[str]:
     """Names of the nodes the recipe quantizes: 1x1 non-grouped Convs and MatMuls with constant weights."""
-    inits = {i.name: i for i in model.graph.initializer}
-    names = []
+    return [node.name for node in model.graph.node if _conv_kind(node, _initializers(model)) == "pointwise"]
+
+
+def _initializers(model: onnx.ModelProto) -> dict:
+    return {i.name: i for i in model.graph.initializer}
+
+
+def _conv_kind(node: onnx.NodeProto, inits: dict) -> str | None:
+    """"pointwise" (1x1 Conv, MatMul by a constant), "depthwise" (one filter per channel) or None."""
+    if node.op_type == "MatMul" and len(node.input) > 1 and node.input[1] in inits:
+        return "pointwise"
+    if node.op_type != "Conv" or node.input[1] not in inits:
+        return None
+    weight = inits[node.input[1]]
+    group = next((a.i for a in node.attribute if a.name == "group"), 1)
+    if list(weight.dims[2:]) == [1, 1] and group == 1:
+        return "pointwise"
+    if group > 1 and group == weight.dims[0] and weight.dims[1] == 1:
+        return "depthwise"
+    return None
+
+
+def int8_nodes(model: onnx.ModelProto, float_first: int, depthwise: bool) -> list[str]:
+    """The nodes to quantize: the pointwise convs after the first ``float_first``, and with
+    ``depthwise`` also every depthwise conv fed by a quantized pointwise one, with the
+    ReLU6 (``Clip``) behind each quantized conv, which the asymmetric activation range
+    then absorbs (no float island between two int8 convs)."""
+    inits = _initializers(model)
+    names, pointwise_seen = [], 0
     for node in model.graph.node:
-        if node.op_type == "MatMul" and len(node.input) > 1 and node.input[1] in inits:
-            names.append(node.name)
-        elif node.op_type == "Conv" and node.input[1] in inits:
-            weight = inits[node.input[1]]
-            group = next((a.i for a in node.attribute if a.name == "group"), 1)
-            if list(weight.dims[2:]) == [1, 1] and group == 1:
+        kind = _conv_kind(node, inits)
+        if kind == "pointwise":
+            pointwise_seen += 1
+            if pointwise_seen > float_first:
                 names.append(node.name)
+        elif kind == "depthwise" and depthwise and pointwise_seen > float_first:
+            names.append(node.name)
+    if depthwise:
+        chosen = set(names)
+        producer = {out: n.name for n in model.graph.node for out in n.output}
+        names += [n.name for n in model.graph.node
+                  if n.op_type in ("Clip", "Relu") and producer.get(n.input[0]) in chosen]
     return names
 
 
@@ -102,11 +136,13 @@ def quantize(
     recipe: str | None = None,
     calibrate: str | None = None,
     float_first: int | None = None,
+    depthwise: bool | None = None,
 ) -> Path:
     """Quantize ``f32_path`` with uint8 (N, S, S, 3) calibration images; return ``out``.
 
     ``calibrate`` overrides the recipe's calibrator (one of ``CALIBRATORS``), ``float_first``
-    its count of leading pointwise convs kept float."""
+    its count of leading pointwise convs kept float, ``depthwise`` whether depthwise convs
+    are quantized too."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -123,7 +159,10 @@ def quantize(
         first = settings["float_first"] if float_first is None else float_first
         if first < 0:
             raise ValueError(f"float_first must be >= 0, got {first}")
-        nodes = pointwise_nodes(model)[first:]
+        dw = settings["depthwise"] if depthwise is None else depthwise
+        if dw and settings["activation_symmetric"]:
+            raise ValueError("int8 depthwise absorbs the ReLU6 into the activation range: needs asymmetric activations")
+        nodes = int8_nodes(model, first, dw)
         quantize_static(
             str(prepared),
             str(out),
@@ -132,7 +171,7 @@ def quantize(
             activation_type=QuantType.QInt8,
             weight_type=QuantType.QInt8,
             per_channel=settings["per_channel"],
-            op_types_to_quantize=["Conv", "MatMul"],
+            op_types_to_quantize=["Conv", "MatMul"] + (["Clip", "Relu"] if dw else []),
             nodes_to_quantize=nodes,
             calibrate_method={
                 "minmax": CalibrationMethod.MinMax,
@@ -200,19 +239,22 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--recipe", choices=sorted(RECIPES), help="default: from the graph (recipe_for)")
     parser.add_argument("--calibrate", choices=CALIBRATORS, help="activation-range calibrator (default: the recipe's)")
     parser.add_argument("--float-first", type=int, help="leading pointwise convs kept float (default: the recipe's)")
+    parser.add_argument("--int8-depthwise", action="store_true", default=None,
+                        help="quantize the depthwise convs after the float ones too (QLinearConv with group = channels)")
     args = parser.parse_args(argv)
     proto = onnx.load(str(args.onnx))
     size = int(proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
     recipe = args.recipe or recipe_for(proto)
     quantize(args.onnx, args.out, calibration_images(args.data, size, args.calibration, args.seed), recipe,
-             args.calibrate, args.float_first)
+             args.calibrate, args.float_first, args.int8_depthwise)
     dataset = load_dataset(args.data[0])
     rng = np.random.default_rng(args.seed + 1)
     pool = [p for p, _ in dataset.query] + [p for p, _ in dataset.gallery]  # held out from calibration
     held_out = [pool[i] for i in rng.permutation(len(pool))[: args.compare]]
     report = {
         "recipe": {"name": recipe, **RECIPES[recipe], **({"calibrate": args.calibrate} if args.calibrate else {}),
-                   **({"float_first": args.float_first} if args.float_first is not None else {})},
+                   **({"float_first": args.float_first} if args.float_first is not None else {}),
+                   **({"depthwise": True} if args.int8_depthwise else {})},
         "quantized_ops": quantized_node_count(args.out),
         "calibration_images": args.calibration,
         "centred_cosine": compare(args.onnx, args.out, ImageCache(held_out, size, progress=False).array),

@@ -13,7 +13,8 @@ import torch
 from ceusp import card, evaluate
 from ceusp.data import ImageCache, load_dataset, to_float_nchw
 from ceusp.export import export_onnx
-from ceusp.quantize import STANDARD_DOMAINS, calibration_images, compare, quantize, quantized_node_count
+from ceusp.quantize import (STANDARD_DOMAINS, calibration_images, compare, int8_nodes, quantize,
+                            quantized_node_count)
 from ceusp.train import main as train_main
 
 
@@ -90,6 +91,26 @@ def test_float_first_keeps_the_leading_pointwise_convs_float(tiny_dataset, run, 
     assert fewer == every - 3
     with pytest.raises(ValueError, match="float_first"):
         quantize(f32, run / "bad.onnx", images, float_first=-1)
+
+
+def test_int8_depthwise_quantizes_the_depthwise_convs_fed_by_int8_ones(tiny_dataset, run, f32) -> None:
+    images = calibration_images(tiny_dataset, 64, 16)
+    model = onnx.load(str(f32))
+    chosen = set(int8_nodes(model, 0, True))
+    depthwise = [n.name for n in model.graph.node if n.op_type == "Conv" and n.name in chosen
+                 and next(a.i for a in n.attribute if a.name == "group") > 1]
+    # ConvNeXt's stem feeds the first depthwise conv: it stays float; the later ones are fed
+    # by a quantized 1x1 conv (through the residual sum's quantizer).
+    assert depthwise and len(depthwise) < sum(n.op_type == "Conv" and "conv_dw" in n.name for n in model.graph.node)
+    assert set(int8_nodes(model, 0, False)) < chosen
+    base = quantize(f32, run / "pw.onnx", images, recipe="efficientnet_lite", float_first=0)
+    dw = quantize(f32, run / "dw.onnx", images, recipe="efficientnet_lite", float_first=0, depthwise=True)
+    added = quantized_node_count(dw)["QLinearConv"] - quantized_node_count(base)["QLinearConv"]
+    assert added == len(depthwise)
+    assert compare(f32, dw, images[:5])["mean"] > 0.9
+    # Absorbing the ReLU6 into the activation range needs asymmetric activations.
+    with pytest.raises(ValueError, match="asymmetric"):
+        quantize(f32, run / "bad.onnx", images, recipe="convnext", depthwise=True)
 
 
 def test_evaluate_cli_and_card(tiny_dataset, run, f32, tmp_path) -> None:

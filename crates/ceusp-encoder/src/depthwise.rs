@@ -22,14 +22,20 @@
 //! the way into and out of the channel-last copies the kernel works on, in tract's
 //! arithmetic, instead of as four passes of their own over the float map. A float output's
 //! clip is folded the same way ([`Clip`]).
+//!
+//! An int8 depthwise conv (`QLinearConv`, one filter per channel) runs on the same
+//! kernels: it reads `x − x0`, its weights are `w − w0`, and the float sums are then exact
+//! integers, which [`Requantize`] turns into tract's int8 output.
 
 // Both call their AVX-512 / AVX2 variants after run-time detection, which needs `unsafe`.
 #[allow(unsafe_code)]
 pub mod ends;
+pub mod int8;
 #[allow(unsafe_code)]
 pub mod kernel;
 #[allow(unsafe_code)]
 pub mod planar;
+pub mod requantize;
 
 use std::cell::RefCell;
 
@@ -38,6 +44,7 @@ use tract_onnx::tract_core::internal::*;
 
 pub use ends::{Clip, Int8Input, Int8Output};
 pub use kernel::Geometry;
+pub use requantize::Requantize;
 
 /// An undilated float depthwise convolution (any stride) with constant weights and bias, on
 /// `N×C×H×W` (`channels_last == false`) or `N×H×W×C` maps, or the same without the batch
@@ -60,6 +67,11 @@ pub struct NativeDepthwise {
     pub output_i8: Option<Int8Output>,
     /// The clip folded behind, when the output is float.
     pub output_clip: Option<Clip>,
+    /// The requantization of an int8 conv's exact sums, when the op is one.
+    pub requantize: Option<Requantize>,
+    /// That int8 conv's integer kernel, where the CPU has it ([`int8::accelerated`]):
+    /// channel-first maps then run on it instead of the float kernels.
+    pub int8: Option<Arc<int8::Int8Kernel>>,
     /// The clip folded in front, when the input is float.
     pub input_clip: Option<Clip>,
     /// Whether a channel-first map that suits it runs plane by plane ([`Self::planar`]).
@@ -96,6 +108,8 @@ impl NativeDepthwise {
             output_i8: None,
             output_clip: None,
             input_clip: None,
+            requantize: None,
+            int8: None,
             planes: true,
             finite: weights.iter().all(|w| w.is_finite()),
             weights: Arc::new(tensor1(&weights)),
@@ -146,6 +160,25 @@ impl NativeDepthwise {
         }
     }
 
+    /// The same op as an int8 conv: its float sums (exact integers) requantized by `end`.
+    pub fn with_requantize(self, end: Requantize) -> NativeDepthwise {
+        NativeDepthwise {
+            requantize: Some(end),
+            output_i8: None,
+            output_clip: None,
+            ..self
+        }
+    }
+
+    /// The same int8 conv on its integer kernel `kernel` (channel-first maps).
+    pub fn with_int8_kernel(self, kernel: int8::Int8Kernel) -> NativeDepthwise {
+        NativeDepthwise {
+            int8: (self.requantize.is_some() && kernel.geometry() == &self.geometry)
+                .then(|| Arc::new(kernel)),
+            ..self
+        }
+    }
+
     /// The same op reading floats through `end` (an i8 input has its own clip).
     pub fn with_input_clip(self, end: Clip) -> NativeDepthwise {
         NativeDepthwise {
@@ -157,7 +190,7 @@ impl NativeDepthwise {
     /// The same op writing floats through `end` (an i8 output has its own clip).
     pub fn with_output_clip(self, end: Clip) -> NativeDepthwise {
         NativeDepthwise {
-            output_clip: self.output_i8.is_none().then_some(end),
+            output_clip: (self.output_i8.is_none() && self.requantize.is_none()).then_some(end),
             ..self
         }
     }
@@ -171,7 +204,7 @@ impl NativeDepthwise {
     }
 
     fn output_type(&self) -> DatumType {
-        if self.output_i8.is_some() {
+        if self.output_i8.is_some() || self.requantize.is_some() {
             i8::datum_type()
         } else {
             f32::datum_type()
@@ -205,7 +238,13 @@ impl Op for NativeDepthwise {
             "{layout} {:?}, kernel {}{}{}{}{}",
             self.geometry,
             kernel::variant(),
-            if self.planar() { " planar" } else { "" },
+            if self.runs_int8_kernel() {
+                " + avx512vnni int8"
+            } else if self.planar() {
+                " planar"
+            } else {
+                ""
+            },
             if self.fused { "" } else { " unfused" },
             if self.input_i8.is_some() {
                 ", from i8"
@@ -214,7 +253,9 @@ impl Op for NativeDepthwise {
             } else {
                 ""
             },
-            if self.output_i8.is_some() {
+            if self.requantize.is_some() {
+                ", requantized to i8"
+            } else if self.output_i8.is_some() {
                 ", to i8"
             } else if self.output_clip.is_some() {
                 ", clipped"
@@ -243,6 +284,10 @@ struct Scratch {
     taps: Vec<f32>,
     /// One channel's zero-bordered plane ([`planar::plane`]).
     pad: Vec<f32>,
+    /// The integer kernel's copies ([`int8::Int8Kernel`]).
+    int8: int8::Int8Scratch,
+    /// The output's sums channel-first, before [`Requantize`].
+    planes: Vec<f32>,
 }
 
 thread_local! {
@@ -259,6 +304,7 @@ enum Source<'a> {
 enum Sink<'a> {
     F32(&'a mut [f32]),
     I8(&'a mut [i8], Int8Output),
+    Requantized(&'a mut [i8], &'a Requantize),
 }
 
 impl NativeDepthwise {
@@ -273,11 +319,29 @@ impl NativeDepthwise {
             && self.finite
             && self.output_i8.is_none()
             && planar::suits(&self.geometry)
-            && planar::zeros_alike(self.output_clip.as_ref())
+            // Integer sums: the sign of a zero is lost in the conversion anyway.
+            && (self.requantize.is_some() || planar::zeros_alike(self.output_clip.as_ref()))
     }
 
-    /// One image, plane by plane where [`Self::planar`], else channel-last.
+    /// Whether channel-first images run on the integer kernel.
+    pub fn runs_int8_kernel(&self) -> bool {
+        self.int8.is_some() && !self.channels_last && int8::accelerated()
+    }
+
+    /// One image, on the integer kernel where [`Self::runs_int8_kernel`], else plane by
+    /// plane where [`Self::planar`], else channel-last.
     fn image(&self, src: Source, dst: Sink, scratch: &mut Scratch) -> TractResult<()> {
+        let (src, dst) = match (self.runs_int8_kernel(), &self.int8, src, dst) {
+            (true, Some(kernel), Source::I8(x, _), Sink::Requantized(y, end)) => {
+                ensure!(
+                    kernel.image(x, end, y, &mut scratch.int8),
+                    "NativeDepthwise: the int8 kernel refused {:?}",
+                    self.geometry
+                );
+                return Ok(());
+            }
+            (_, _, src, dst) => (src, dst),
+        };
         if self.planar() {
             self.planes(src, dst, scratch)
         } else {
@@ -292,13 +356,24 @@ impl NativeDepthwise {
             self.weights.try_as_plain_ram()?.as_slice::<f32>()?,
             self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
         );
-        // `planar` holds only for a clipped float output.
-        let (Sink::F32(y), Some(out)) = (dst, self.output_clip) else {
-            bail!("NativeDepthwise: planar without a clipped float output")
-        };
-        let store = move |v| out.apply(v);
         let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
-        let Scratch { taps, pad, .. } = scratch;
+        // `planar` holds only for a clipped float output, or an int8 conv's requantized one
+        // (each plane's exact sums in `sums`, then requantized).
+        enum Out<'a> {
+            Clipped(&'a mut [f32], Clip),
+            Requantized(&'a mut [i8], &'a Requantize),
+        }
+        let mut out = match (dst, self.output_clip) {
+            (Sink::F32(y), Some(clip)) => Out::Clipped(y, clip),
+            (Sink::Requantized(y, end), _) => Out::Requantized(y, end),
+            _ => bail!("NativeDepthwise: planar without a clipped or requantized output"),
+        };
+        let Scratch {
+            taps, pad, planes, ..
+        } = scratch;
+        if planes.len() < hw_out {
+            planes.resize(hw_out, 0.0);
+        }
         taps.resize(g.kh * g.kw, 0.0);
         let Some(mut border) = planar::Border::new(g, pad) else {
             bail!("NativeDepthwise: {g:?} does not suit the planar kernel")
@@ -307,13 +382,40 @@ impl NativeDepthwise {
             for (t, v) in taps.iter_mut().enumerate() {
                 *v = w[t * g.c + c];
             }
-            let (a, y) = (
-                c * hw_in..(c + 1) * hw_in,
-                &mut y[c * hw_out..(c + 1) * hw_out],
-            );
+            let (a, at) = (c * hw_in..(c + 1) * hw_in, c * hw_out..(c + 1) * hw_out);
+            let sums = &mut planes[..hw_out];
             macro_rules! plane {
                 ($x:expr, $load:expr) => {
-                    planar::plane(&mut border, $x, $load, taps, b[c], y, store, self.fused)
+                    match &mut out {
+                        Out::Clipped(y, clip) => {
+                            let clip = *clip;
+                            let store = move |v| clip.apply(v);
+                            planar::plane(
+                                &mut border,
+                                $x,
+                                $load,
+                                taps,
+                                b[c],
+                                &mut y[at],
+                                store,
+                                self.fused,
+                            )
+                        }
+                        Out::Requantized(y, end) => {
+                            let done = planar::plane(
+                                &mut border,
+                                $x,
+                                $load,
+                                taps,
+                                b[c],
+                                sums,
+                                |v| v,
+                                self.fused,
+                            );
+                            end.plane(c, sums, &mut y[at]);
+                            done
+                        }
+                    }
                 };
             }
             let done = match (&src, self.input_clip) {
@@ -343,7 +445,8 @@ impl NativeDepthwise {
             self.bias.try_as_plain_ram()?.as_slice::<f32>()?,
         );
         let (hw_in, hw_out) = (g.h * g.w, g.out_h * g.out_w);
-        let (t_in, t_out) = (&mut scratch.input, &mut scratch.output);
+        let (t_in, t_out, t_planes) =
+            (&mut scratch.input, &mut scratch.output, &mut scratch.planes);
         // Grown, never shrunk nor cleared: each use writes what it reads.
         let grow = |v: &mut Vec<f32>, n: usize| {
             if v.len() < n {
@@ -412,6 +515,17 @@ impl NativeDepthwise {
                 }
                 done
             }
+            (Sink::Requantized(y, end), layout) => {
+                grow(t_out, y.len());
+                let t_out = &mut t_out[..y.len()];
+                let done = nhwc(g, input, w, b, t_out);
+                if layout {
+                    end.rows(t_out, y);
+                } else {
+                    ends::transpose_requantize(hw_out, g.c, t_out, y, end, t_planes);
+                }
+                done
+            }
         }
         .map_err(|e| format_err!("{e:?}"))
     }
@@ -460,9 +574,10 @@ impl EvalOp for NativeDepthwise {
                         Some(end) => Source::I8(&x.as_slice::<i8>()?[a], end),
                         None => Source::F32(&x.as_slice::<f32>()?[a]),
                     };
-                    let dst = match self.output_i8 {
-                        Some(end) => Sink::I8(&mut y.as_slice_mut::<i8>()?[b], end),
-                        None => Sink::F32(&mut y.as_slice_mut::<f32>()?[b]),
+                    let dst = match (&self.requantize, self.output_i8) {
+                        (Some(end), _) => Sink::Requantized(&mut y.as_slice_mut::<i8>()?[b], end),
+                        (None, Some(end)) => Sink::I8(&mut y.as_slice_mut::<i8>()?[b], end),
+                        (None, None) => Sink::F32(&mut y.as_slice_mut::<f32>()?[b]),
                     };
                     self.image(src, dst, scratch)?;
                 }

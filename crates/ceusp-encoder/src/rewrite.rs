@@ -10,7 +10,8 @@
 //!   convs ran as one small matmul *per image row* (measured: 22.8 ms of matmuls per
 //!   image against 4.9 ms for f32 on the bundled model). The rule reshapes the activation
 //!   `N×C×H×W → N×C×(H·W)`, rewires the einsum over the merged axis and splits it back.
-//! - [`depthwise_channels_last`], [`split_slow_reduction`]: layouts tract handles slowly.
+//! - [`depthwise_channels_last`], [`split_slow_reduction`], [`leading_axis_sum`]: layouts
+//!   tract handles slowly.
 //! - [`native_pointwise`]: the quantized 1×1 convs (per-channel scales) as one pass each
 //!   on our [`NativePointwiseI8`], zero points and requantization fused (AVX2 CPUs).
 //! - [`native_pointwise_f32`]: the float 1×1 convs, with their bias and ReLU6, on our
@@ -29,7 +30,9 @@
 //! - [`native_lut`]: the int8 GELU tables on our vectorised [`NativeLut`].
 //!
 //! Not bit-exact in float models (fused multiply-adds), bit-exact in int8 ones:
-//! - [`native_depthwise`]: the depthwise convs on our vectorised [`NativeDepthwise`].
+//! - [`native_depthwise`]: the depthwise convs on our vectorised [`NativeDepthwise`]:
+//!   float ones, and int8 ones (`QLinearConv` with one filter per channel), whose integer
+//!   sums the float kernels compute exactly.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -47,7 +50,9 @@ use tract_onnx::tract_core::ops::quant::{LookupTable, QuantizeLinearI8};
 
 use super::broadcast::NativeBroadcastMul;
 use super::clamp::NativeClampI32;
-use super::depthwise::{Clip, Geometry, Int8Input, Int8Output, NativeDepthwise};
+use super::depthwise::{
+    int8, requantize, Clip, Geometry, Int8Input, Int8Output, NativeDepthwise, Requantize,
+};
 use super::direct::{self, DirectConv, NativeDirectConv};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseF32, NativePointwiseI8, Pointwise, PointwiseF32};
@@ -63,6 +68,8 @@ pub struct Rewrites {
     pub depthwise_channels_last: bool,
     /// [`split_slow_reduction`]: the RCA's max pools over a short inner axis.
     pub split_slow_reductions: bool,
+    /// [`leading_axis_sum`]: sums and means behind unit axes run on tract's fast path.
+    pub leading_axis_sums: bool,
     /// [`native_pointwise`]: quantized 1×1 convs run as [`NativePointwiseI8`] (where the
     /// CPU has its AVX2 kernel; elsewhere the rule leaves tract's).
     pub native_pointwise: bool,
@@ -97,6 +104,7 @@ impl Rewrites {
         merge_quantized_spatial_axes: true,
         depthwise_channels_last: true,
         split_slow_reductions: true,
+        leading_axis_sums: true,
         native_pointwise: true,
         native_pointwise_f32: true,
         native_depthwise: true,
@@ -113,6 +121,7 @@ impl Rewrites {
         merge_quantized_spatial_axes: false,
         depthwise_channels_last: false,
         split_slow_reductions: false,
+        leading_axis_sums: false,
         native_pointwise: false,
         native_pointwise_f32: false,
         native_depthwise: false,
@@ -141,6 +150,8 @@ pub struct Applied {
     pub channels_last_depthwise: usize,
     /// Max reductions split into element-wise maxima.
     pub split_reductions: usize,
+    /// Sums and means moved onto leading axes.
+    pub leading_axis_sums: usize,
     /// Quantized 1×1 convs now run as [`NativePointwiseI8`].
     pub native_pointwise: usize,
     /// Float 1×1 convs now run as [`NativePointwiseF32`].
@@ -186,12 +197,14 @@ fn optimize_with(
     }
     model.declutter()?;
     // The requantization scales of tract's own plan, for `native_pointwise`.
-    let scales =
-        if rewrites.native_pointwise && pointwise::kernel::accelerated() && is_quantized(&model) {
-            Arc::new(TractScales::of(&model)?)
-        } else {
-            Arc::new(TractScales::default())
-        };
+    let scales = if (rewrites.native_pointwise && pointwise::kernel::accelerated()
+        || rewrites.native_depthwise)
+        && is_quantized(&model)
+    {
+        Arc::new(TractScales::of(&model)?)
+    } else {
+        Arc::new(TractScales::default())
+    };
     // tract's codegen passes; ours go in before its axis merge (index 1), except the
     // last one, which goes after its fusions.
     const TRACT_PASSES: usize = TRACT_CODEGEN_PASSES.len();
@@ -223,9 +236,9 @@ fn optimize_with(
     let native = add_at(
         rewrites.native_depthwise,
         Arc::new({
-            let (on, planar) = (rewrites.planar_depthwise, planar.clone());
+            let (on, planar, scales) = (rewrites.planar_depthwise, planar.clone(), scales.clone());
             move |model: &TypedModel, node: &TypedNode| {
-                let patch = native_depthwise_with(model, node, on)?;
+                let patch = native_depthwise_with(model, node, on, &scales)?;
                 if let Some((_, true)) = patch {
                     planar.fetch_add(1, Ordering::Relaxed);
                 }
@@ -266,11 +279,14 @@ fn optimize_with(
         true,
     );
     let clamps = add_at(rewrites.native_clamp, Arc::new(native_clamp), true);
+    // After tract's declutter, which would fold the unit axes back in.
+    let leading_sums = add_at(rewrites.leading_axis_sums, Arc::new(leading_axis_sum), true);
     model.optimize_with_session(&mut codegen.session())?;
     let applied = Applied {
         merged_quantized_einsums: merged.load(Ordering::Relaxed),
         channels_last_depthwise: channels_last.load(Ordering::Relaxed),
         split_reductions: reductions.load(Ordering::Relaxed),
+        leading_axis_sums: leading_sums.load(Ordering::Relaxed),
         native_pointwise: pointwise.load(Ordering::Relaxed),
         native_pointwise_f32: pointwise_f32.load(Ordering::Relaxed),
         native_broadcast_mul: broadcast_mul.load(Ordering::Relaxed),
@@ -656,6 +672,65 @@ pub fn split_slow_reduction(
     Ok(Some(patch))
 }
 
+/// Replaces a float sum or mean over a run of axes behind unit axes only (`1×A×B×C`
+/// reduced over `A, B`) by the same reduction with the unit axes taken out, so that the
+/// reduced axes lead: tract sums leading axes as a column sum of contiguous rows, and
+/// the others through a strided generic loop. Both add the rows in order from zero, so
+/// the bits are the same. Measured on the int8 model's RCA channel pool (1×7×320×7 over
+/// the middle two axes, where its channel MLP wants the channels last): 0.25 ms against
+/// 0.004 ms for the same pool over trailing axes in the float model.
+pub fn leading_axis_sum(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<TypedModelPatch>> {
+    let Some(reduce) = node.op_as::<Reduce>() else {
+        return Ok(None);
+    };
+    let fact = model.outlet_fact(node.inputs[0])?;
+    let axes = &reduce.axes;
+    let Some(&first) = axes.first() else {
+        return Ok(None);
+    };
+    let unit = |a: usize| fact.shape[a].to_usize().is_ok_and(|d| d == 1);
+    if !matches!(reduce.reducer, Reducer::Sum | Reducer::Mean)
+        || fact.datum_type != f32::datum_type()
+        || node.inputs.len() != 1
+        || first == 0
+        || !(0..first).all(unit)
+        || axes.iter().enumerate().any(|(i, &a)| a != first + i)
+    {
+        return Ok(None);
+    }
+    // tract 0.23.10 sums the leading rows in blocks of `32768 / inner` rows, then adds the
+    // blocks' sums: one block is the generic loop's order. Over the last axes (`inner` 1)
+    // that loop sums each contiguous run another way.
+    let dims: Option<Vec<usize>> = fact.shape.iter().map(|d| d.to_usize().ok()).collect();
+    let Some(dims) = dims else {
+        return Ok(None);
+    };
+    let last = first + axes.len();
+    let (rows, inner) = (
+        dims[first..last].iter().product::<usize>(),
+        dims[last..].iter().product::<usize>(),
+    );
+    if inner <= 1 || rows > 32768 / inner {
+        return Ok(None);
+    }
+    let name = &node.name;
+    let mut patch = patch_once("leading-axis-sum", name);
+    let mut wire = patch.tap_model(model, node.inputs[0])?;
+    for i in 0..first {
+        wire = patch.wire_node(format!("{name}.drop_unit{i}"), AxisOp::Rm(0), &[wire])?[0];
+    }
+    let leading = Reduce::new(axes.iter().map(|a| a - first).collect(), reduce.reducer);
+    wire = patch.wire_node(format!("{name}.leading"), leading, &[wire])?[0];
+    for i in 0..first {
+        wire = patch.wire_node(format!("{name}.unit{i}"), AxisOp::Add(0), &[wire])?[0];
+    }
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
 /// Whether `model` holds quantized convolutions or matmuls (an int8 model), tract's or
 /// already ours.
 fn is_quantized(model: &TypedModel) -> bool {
@@ -672,18 +747,19 @@ pub fn native_depthwise(
     model: &TypedModel,
     node: &TypedNode,
 ) -> TractResult<Option<TypedModelPatch>> {
-    Ok(native_depthwise_with(model, node, true)?.map(|(patch, _)| patch))
+    Ok(native_depthwise_with(model, node, true, &TractScales::default())?.map(|(patch, _)| patch))
 }
 
 /// [`native_depthwise`], plane by plane where `planar` and the map suits it; with whether
-/// the op runs so.
+/// the op runs so. An int8 depthwise conv goes to [`native_int8_depthwise`].
 fn native_depthwise_with(
     model: &TypedModel,
     node: &TypedNode,
     planar: bool,
+    scales: &TractScales,
 ) -> TractResult<Option<(TypedModelPatch, bool)>> {
     let Some(conv) = float_depthwise(model, node)? else {
-        return Ok(None);
+        return native_int8_depthwise(model, node, planar, scales);
     };
     let c = conv.input_channels();
     let Some(ConvShape {
@@ -769,6 +845,151 @@ fn native_depthwise_with(
     Ok(Some((patch, planes)))
 }
 
+/// An int8 depthwise conv (ONNX `QLinearConv` with one filter per channel: i8 map and
+/// weights, i32 bias, constant zero points and scales, per-channel combined scales in
+/// tract's own plan, [`TractScales`]) on [`NativeDepthwise`]: the float kernel's sums of
+/// `(x − x0) · (w − w0)` are exact integers ([`requantize::exact_sums`]), requantized as
+/// tract does ([`Requantize`]), so the output is tract's, bit for bit. Plane by plane
+/// where `planar` and the map suits it.
+fn native_int8_depthwise(
+    model: &TypedModel,
+    node: &TypedNode,
+    planar: bool,
+    scales: &TractScales,
+) -> TractResult<Option<(TypedModelPatch, bool)>> {
+    let Some(conv) = node.op_as::<Conv>() else {
+        return Ok(None);
+    };
+    let c = conv.input_channels();
+    if conv.q_params != Some(i8::datum_type())
+        || !(conv.group > 1 && conv.group == c && conv.output_channels() == c)
+    {
+        return Ok(None);
+    }
+    let Some(ConvShape {
+        batched,
+        channels_last,
+        c: c_in,
+        h,
+        w,
+        kernel: (kh, kw),
+        strides: (sy, sx),
+        pads,
+        weights: kernel,
+        bias,
+    }) = conv_shape(model, node, conv)?
+    else {
+        return Ok(None);
+    };
+    let y = model.outlet_fact(OutletId::new(node.id, 0))?;
+    if c_in != c || kernel.len() != c * kh * kw || y.datum_type != i8::datum_type() {
+        return Ok(None);
+    }
+    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+    let ints = |t: Option<Arc<Tensor>>| -> TractResult<Option<Vec<i32>>> {
+        let Some(t) = t.filter(|t| !t.datum_type().is_quantized() && t.datum_type().is_integer())
+        else {
+            return Ok(None);
+        };
+        let v = t.cast_to::<i32>()?;
+        Ok(Some(v.try_as_plain_ram()?.as_slice::<i32>()?.to_vec()))
+    };
+    let floats = |t: Option<Arc<Tensor>>| -> TractResult<Option<Vec<f32>>> {
+        let Some(t) = t.filter(|t| t.datum_type() == f32::datum_type()) else {
+            return Ok(None);
+        };
+        Ok(Some(t.try_as_plain_ram()?.as_slice::<f32>()?.to_vec()))
+    };
+    // One value, or one per channel.
+    let per_channel = |v: Vec<i32>| (v.len() == 1 || v.len() == c).then_some(v);
+    let (Some(bias), Some(x0), Some(w0), Some(y0)) = (
+        ints(Some(bias))?.and_then(per_channel),
+        ints(konst(3)?)?.filter(|v| v.len() == 1),
+        ints(konst(5)?)?.and_then(per_channel),
+        ints(konst(7)?)?.filter(|v| v.len() == 1),
+    ) else {
+        return Ok(None);
+    };
+    let (Some(x_scale), Some(w_scale), Some(y_scale)) = (
+        floats(konst(4)?)?.filter(|v| v.len() == 1),
+        floats(konst(6)?)?.filter(|v| v.len() == c),
+        floats(konst(8)?)?.filter(|v| v.len() == 1),
+    ) else {
+        return Ok(None);
+    };
+    // tract's own scales (either way of folding them), per channel: a uniform one is
+    // requantized with a fixed-point multiplier, which `Requantize` does not reproduce.
+    let Some(scale) = scales.get(&node.name).filter(|s| s.len() == c) else {
+        return Ok(None);
+    };
+    let close = scale.iter().zip(&w_scale).all(|(&s, &w)| {
+        let want = x_scale[0] * w / y_scale[0];
+        (s - want).abs() <= want.abs() * 1e-6
+    });
+    if !close || scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
+        return Ok(None);
+    }
+    let at = |v: &[i32], i: usize| if v.len() == 1 { v[0] } else { v[i] };
+    let kernel = kernel.cast_to::<i32>()?;
+    let kernel = kernel.try_as_plain_ram()?;
+    let kernel = kernel.as_slice::<i32>()?;
+    let taps = kh * kw;
+    // Tap-major, less the weights' zero point: `[kh·kw, C]`.
+    let tap_major: Vec<i32> = match conv.kernel_fmt {
+        KernelFormat::HWIO => (0..taps * c).map(|i| kernel[i] - at(&w0, i % c)).collect(),
+        KernelFormat::OIHW | KernelFormat::OHWI => (0..taps * c)
+            .map(|i| kernel[(i % c) * taps + i / c] - at(&w0, i % c))
+            .collect(),
+    };
+    let widest = tap_major
+        .iter()
+        .map(|w| w.unsigned_abs())
+        .max()
+        .unwrap_or(0);
+    if !requantize::exact_sums(taps, widest) {
+        return Ok(None);
+    }
+    let Some(geometry) = Geometry::strided(c, h, w, (kh, kw), pads.0, pads.1, (sy, sx)) else {
+        return Ok(None);
+    };
+    let Some(end) = Requantize::new(
+        (0..c).map(|o| at(&bias, o)).collect(),
+        scale.to_vec(),
+        y0[0],
+    ) else {
+        return Ok(None);
+    };
+    let weights = tap_major.iter().map(|&w| w as f32).collect();
+    let op = NativeDepthwise::new(geometry, channels_last, weights, vec![0.0; c])?
+        .with_input_i8(Int8Input {
+            scale: 1.0,
+            zero_point: x0[0],
+            lo: f32::NEG_INFINITY,
+            hi: f32::INFINITY,
+        })
+        .with_requantize(end);
+    // Its integer kernel where the CPU has it and it pays (channel-first maps, strides 1
+    // and 2, rows of at least `int8::MIN_ROW` outputs).
+    let op = match int8::Int8Kernel::new(geometry, &tap_major, x0[0]) {
+        Some(kernel) if int8::accelerated() && !channels_last && int8::suits(&geometry) => {
+            op.with_int8_kernel(kernel)
+        }
+        _ => op,
+    };
+    let op = if batched { op } else { op.unbatched() };
+    let op = if planar { op } else { op.channel_last_only() };
+    let planes = op.planar() && !op.runs_int8_kernel();
+    match op.output_facts(&[model.outlet_fact(node.inputs[0])?]) {
+        Ok(facts) if facts[0].datum_type == y.datum_type && facts[0].shape == y.shape => {}
+        _ => return Ok(None),
+    }
+    let mut patch = patch_once("native-depthwise", &node.name);
+    let input = patch.tap_model(model, node.inputs[0])?;
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some((patch, planes)))
+}
+
 /// What the native conv rules read off a float 2-D conv node: its layout, the input map's
 /// size, the kernel, strides and zero padding, and its constant f32 weights and bias.
 struct ConvShape {
@@ -787,7 +1008,9 @@ struct ConvShape {
 }
 
 /// `node`'s [`ConvShape`], or `None` for a conv the native ops do not take (dilated, not
-/// 2-D, a symbolic or mis-ranked input, non-constant or non-f32 weights or bias).
+/// 2-D, a symbolic or mis-ranked input, non-constant or non-f32 weights or bias). A
+/// quantized conv (i8 map, i8 weights, i32 bias and six constant quantization inputs) has
+/// its integer weights and bias here; the caller reads the rest.
 fn conv_shape(model: &TypedModel, node: &TypedNode, conv: &Conv) -> TractResult<Option<ConvShape>> {
     let spec = &conv.pool_spec;
     let fact = model.outlet_fact(node.inputs[0])?;
@@ -798,8 +1021,12 @@ fn conv_shape(model: &TypedModel, node: &TypedNode, conv: &Conv) -> TractResult<
         DataFormat::HWC => (true, false),
     };
     let ones = |v: &Option<TVec<usize>>| !v.as_ref().is_some_and(|v| v.iter().any(|&d| d != 1));
-    if node.inputs.len() != 3
-        || fact.datum_type != f32::datum_type()
+    let (inputs, map, weight_dt, bias_dt) = match conv.q_params {
+        None => (3, f32::datum_type(), f32::datum_type(), f32::datum_type()),
+        Some(_) => (9, i8::datum_type(), i8::datum_type(), i32::datum_type()),
+    };
+    if node.inputs.len() != inputs
+        || fact.datum_type != map
         || fact.rank() != 3 + batched as usize
         || spec.kernel_shape.len() != 2
         || !ones(&spec.dilations)
@@ -820,7 +1047,7 @@ fn conv_shape(model: &TypedModel, node: &TypedNode, conv: &Conv) -> TractResult<
     let (Some(weights), Some(bias)) = (konst(1)?, konst(2)?) else {
         return Ok(None);
     };
-    if weights.datum_type() != f32::datum_type() || bias.datum_type() != f32::datum_type() {
+    if weights.datum_type() != weight_dt || bias.datum_type() != bias_dt {
         return Ok(None);
     }
     let kernel = (spec.kernel_shape[0], spec.kernel_shape[1]);
@@ -1476,8 +1703,9 @@ fn pointwise_conv(
     Ok(Pointwise::new(m, k, weights, &bias, x0[0], scale, y0[0]))
 }
 
-/// The combined requantization scale of each quantized einsum in tract's own plan, by
-/// einsum name: the constant tract's lowering names `{einsum}.abc_scales`.
+/// The combined requantization scale of each quantized einsum and conv in tract's own
+/// plan, by node name: the constant tract's lowering names `{einsum}.abc_scales`, or for a
+/// conv lowered through im2col `{conv}.scale.fix-rank`.
 #[derive(Clone, Debug, Default)]
 pub struct TractScales(std::collections::HashMap<String, Vec<f32>>);
 
@@ -1488,15 +1716,21 @@ impl TractScales {
         plan.optimize_with_session(&mut Optimizer::codegen().session())?;
         let mut scales = std::collections::HashMap::new();
         for node in plan.nodes() {
+            // An einsum keeps `.abc_scales`; a conv's, broadcast to the output's rank,
+            // is the `Scale` op's `.scale.fix-rank`.
             let (Some(einsum), Some(c)) = (
-                node.name.strip_suffix(".abc_scales"),
+                node.name
+                    .strip_suffix(".abc_scales")
+                    .or_else(|| node.name.strip_suffix(".scale.fix-rank")),
                 node.op_as::<tract_onnx::tract_core::ops::konst::Const>(),
             ) else {
                 continue;
             };
             if let Ok(view) = c.val().try_as_plain_ram() {
                 if let Ok(v) = view.as_slice::<f32>() {
-                    scales.insert(einsum.to_string(), v.to_vec());
+                    scales
+                        .entry(einsum.to_string())
+                        .or_insert_with(|| v.to_vec());
                 }
             }
         }

@@ -9,6 +9,8 @@
 //! CPUs without AVX2, take the scalar definition ([`Int8Input::apply`],
 //! [`Int8Output::apply`]), which the vector code matches bit for bit.
 
+use super::requantize::Requantize;
+
 /// The int8 input end: `min(max((x − zero_point) · scale, lo), hi)` from an i8 map (tract's
 /// `DequantizeLinearF32`, then the clip's `Max` and `Min`).
 #[derive(Clone, Copy, Debug)]
@@ -190,6 +192,30 @@ pub fn transpose_out(rows: usize, cols: usize, src: &[f32], dst: &mut [i8], end:
     scalar(rows, cols, src, dst, 0, 0, |y| end.apply(y))
 }
 
+/// `dst[j][i] = end(src[i][j], j)`: an int8 conv's exact sums, channel-last, transposed
+/// and requantized per channel ([`Requantize`]) on one pass where the CPU has AVX2; else
+/// transposed, then requantized plane by plane.
+pub fn transpose_requantize(
+    rows: usize,
+    cols: usize,
+    src: &[f32],
+    dst: &mut [i8],
+    end: &Requantize,
+    planes: &mut Vec<f32>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() && end.channels() == cols {
+        // SAFETY: the CPU has AVX2; `end` has a parameter per column.
+        return unsafe { avx2::transpose_requantize(rows, cols, src, dst, end) };
+    }
+    let n = (rows * cols).min(src.len()).min(dst.len());
+    if planes.len() < n {
+        planes.resize(n, 0.0);
+    }
+    transpose(rows, cols, &src[..n], &mut planes[..n]);
+    end.planes(rows, &planes[..n], &mut dst[..n]);
+}
+
 /// `end` over each element, in place of a transpose (channel-last maps): one pass, eight
 /// (AVX2) or four (NEON) lanes at a time.
 pub fn map_in(src: &[i8], dst: &mut [f32], end: &Int8Input) {
@@ -246,7 +272,8 @@ fn scalar<S: Copy, D>(
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{scalar, Clip, Int8Input, Int8Output};
+    use super::super::requantize;
+    use super::{scalar, Clip, Int8Input, Int8Output, Requantize};
     use crate::lanes::x86::saturate_i8x8;
     use core::arch::x86_64::*;
 
@@ -435,6 +462,38 @@ mod avx2 {
             },
         );
         scalar(rows, cols, src, dst, r8, c8, |y| end.apply(y))
+    }
+
+    /// # Safety
+    /// AVX2; `end` has `cols` channels.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose_requantize(
+        rows: usize,
+        cols: usize,
+        src: &[f32],
+        dst: &mut [i8],
+        end: &Requantize,
+    ) {
+        let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+        let zp = _mm256_set1_epi32(end.zero_point);
+        let (r8, c8) = blocks(
+            rows,
+            cols,
+            // SAFETY: eight floats from `i·cols + j`, `j + 8 ≤ cols`.
+            |i, j| unsafe { _mm256_loadu_ps(src.as_ptr().add(i * cols + j)) },
+            |j, i, v| {
+                let (bias, scale) = (_mm256_set1_epi32(end.bias[j]), _mm256_set1_ps(end.scale[j]));
+                let bytes = requantize::x86::eight(v, bias, scale, zp);
+                // SAFETY: eight bytes from `j·rows + i`, `i + 8 ≤ rows`.
+                unsafe { (dst.as_mut_ptr().add(j * rows + i) as *mut u64).write_unaligned(bytes) };
+            },
+        );
+        for i in 0..rows {
+            let first = if i < r8 { c8 } else { 0 };
+            for j in first..cols {
+                dst[j * rows + i] = end.apply(src[i * cols + j], j);
+            }
+        }
     }
 
     /// Eight floats through the output end (clipped, quantized), as eight bytes.
@@ -730,6 +789,37 @@ mod tests {
         (40, 8),
         (1, 37),
     ];
+
+    /// An int8 conv's sums, transposed and requantized: each column's own bias and scale,
+    /// on one pass or through the plane copy, the same bytes.
+    #[test]
+    fn transposed_requantization_is_the_scalar_definition() {
+        for (rows, cols) in SHAPES {
+            let mut rng = SplitMix64::seed_from_u64((rows * 1000 + cols) as u64);
+            let sums: Vec<f32> = (0..rows * cols)
+                .map(|_| ((rng.next_u64() % (1 << 24)) as i64 - (1 << 23)) as f32)
+                .collect();
+            let bias = (0..cols)
+                .map(|j| (j as i32 * 7919) % 30_000 - 15_000)
+                .collect();
+            let scale = (0..cols).map(|j| 1e-5 * (1.0 + j as f32)).collect();
+            let end = Requantize::new(bias, scale, -4).unwrap();
+            let mut want = vec![0i8; rows * cols];
+            for i in 0..rows {
+                for j in 0..cols {
+                    want[j * rows + i] = end.apply(sums[i * cols + j], j);
+                }
+            }
+            let (mut got, mut planes) = (vec![0i8; rows * cols], Vec::new());
+            transpose_requantize(rows, cols, &sums, &mut got, &end, &mut planes);
+            assert_eq!(got, want, "{rows}×{cols}");
+            // The plane path (CPUs without AVX2).
+            let mut plane = vec![0f32; rows * cols];
+            transpose(rows, cols, &sums, &mut plane);
+            end.planes(rows, &plane, &mut got);
+            assert_eq!(got, want, "{rows}×{cols} by planes");
+        }
+    }
 
     fn floats(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = SplitMix64::seed_from_u64(seed);

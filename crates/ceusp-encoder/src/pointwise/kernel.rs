@@ -237,8 +237,9 @@ fn vnni_weights(m: usize, k: usize, weights: &[i16], bias: &[i32]) -> Option<(Ve
 }
 
 /// `saturate_i8(round_half_even(f32(acc) · scale) + zero_point)`, bounded before the
-/// conversion as [`crate::quantize::NativeQuantizeI8`] is.
-#[inline]
+/// conversion as [`crate::quantize::NativeQuantizeI8`] is. Always inlined, so that a
+/// caller built for a vector ISA rounds in registers instead of calling `roundevenf`.
+#[inline(always)]
 pub fn requantize(acc: i32, scale: f32, zero_point: i32) -> i8 {
     let q = (acc as f32 * scale).round_ties_even().clamp(-1e9, 1e9) as i32;
     q.saturating_add(zero_point).clamp(-128, 127) as i8

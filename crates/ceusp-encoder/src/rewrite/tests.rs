@@ -893,3 +893,129 @@ fn native_direct_conv_on_a_stem() {
         against_stock(&model, rule, |a| a.native_direct_conv, 0, 4.0, 0.0);
     }
 }
+
+/// An int8 depthwise `k×k` conv (ONNX `QLinearConv`, one filter per channel, per-channel
+/// weight scales, symmetric weights as the quantizer writes them) behind a quantizer:
+/// `f32 [1,c,h,w] → QuantizeLinear → QLinearConv → i8`.
+fn quantized_depthwise(c: usize, (h, w): (usize, usize), k: usize, stride: usize) -> TypedModel {
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact([1, c, h, w])).unwrap();
+    let q = m
+        .wire_node("quantize", quantize_linear_i8(20.0, -3), &[x])
+        .unwrap()[0];
+    // Weights over the whole i8 range, -128 included.
+    let kernel: Vec<i8> = (0..c * k * k)
+        .map(|i| ((i * 97 + 11) % 256) as u8 as i8)
+        .collect();
+    let kernel = m
+        .add_const("k", Tensor::from_shape(&[c, 1, k, k], &kernel).unwrap())
+        .unwrap();
+    let bias: Vec<i32> = (0..c as i32)
+        .map(|i| (i * 7919) % 20_000 - 10_000)
+        .collect();
+    let bias = m.add_const("b", tensor1(&bias)).unwrap();
+    let mut wires = vec![q, kernel, bias];
+    let k_scale: Vec<f32> = (0..c).map(|i| 0.002 + 0.0007 * i as f32).collect();
+    for (name, t) in [
+        ("x0", tensor0(-3i32)),
+        ("x_scale", tensor0(0.05f32)),
+        ("k0", tensor0(0i32)),
+        ("k_scale", tensor1(&k_scale)),
+        ("y0", tensor0(5i32)),
+        ("y_scale", tensor0(0.07f32)),
+    ] {
+        wires.push(m.add_const(name, t).unwrap());
+    }
+    let p = k / 2;
+    let conv = Conv {
+        pool_spec: PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: tvec![k, k],
+            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
+            dilations: None,
+            strides: (stride > 1).then(|| tvec![stride, stride]),
+            input_channels: c,
+            output_channels: c,
+        },
+        kernel_fmt: KernelFormat::OIHW,
+        group: c,
+        q_params: Some(i8::datum_type()),
+    };
+    let y = m.wire_node("dwconv", conv, &wires).unwrap()[0];
+    m.select_output_outlets(&[y]).unwrap();
+    m
+}
+
+/// An int8 depthwise conv runs on the float kernels with exact integer sums and tract's
+/// requantization: tract's int8 output, to the bit, at both strides, 3×3 and 5×5, channel
+/// counts off the vector width, maps narrow (channel-last) and wide (plane by plane, and
+/// channel-last when plane by plane is off).
+#[test]
+fn native_depthwise_on_an_int8_depthwise_conv_is_tracts_to_the_bit() {
+    for planar in [true, false] {
+        let rule = Rewrites {
+            planar_depthwise: planar,
+            ..only(|r| r.native_depthwise = true)
+        };
+        for (c, hw, k, stride, wide) in [
+            (20, (9, 11), 3, 1, false),
+            (33, (14, 14), 5, 1, false),
+            (17, (28, 30), 5, 2, false),
+            (8, (7, 7), 3, 2, false),
+            (6, (12, 40), 3, 1, true),
+            (5, (10, 70), 5, 2, true),
+        ] {
+            let model = quantized_depthwise(c, hw, k, stride);
+            let ours = against_stock(&model, rule, |a| a.native_depthwise, 1, 8.0, 0.0);
+            let dw = first::<NativeDepthwise>(&ours);
+            assert!(dw.requantize.is_some() && dw.input_i8.is_some(), "{ours}");
+            let pays = int8::suits(&dw.geometry);
+            assert_eq!(dw.runs_int8_kernel(), int8::accelerated() && pays);
+            assert_eq!(dw.planar(), planar && wide, "{c} {hw:?}");
+            assert!(!ours.nodes().iter().any(is_conv), "{ours}");
+        }
+    }
+}
+
+/// `reducer` over `axes` of an f32 source of `shape`.
+fn reduce_over(shape: &[usize], axes: &[usize], reducer: Reducer) -> TypedModel {
+    let mut m = TypedModel::default();
+    let x = m.add_source("x", f32::fact(shape)).unwrap();
+    let reduce = Reduce {
+        axes: axes.iter().copied().collect(),
+        reducer,
+    };
+    let y = m.wire_node("reduce", reduce, &[x]).unwrap();
+    m.select_output_outlets(&y).unwrap();
+    m
+}
+
+/// Sums and means behind unit axes run over leading axes: tract's result to the bit (the
+/// int8 RCA's channel pool, and a sum); the leading axes already, a reduced axis behind a
+/// longer one, more rows than tract's one block and a max are left alone.
+#[test]
+fn leading_axis_sums_keep_the_bits() {
+    let rule = only(|r| r.leading_axis_sums = true);
+    for (shape, axes, reducer) in [
+        (vec![1, 7, 320, 7], vec![1, 2], Reducer::Mean),
+        (vec![1, 1, 9, 40, 3], vec![2, 3], Reducer::Sum),
+        (vec![1, 33, 5], vec![1], Reducer::Mean),
+    ] {
+        let model = reduce_over(&shape, &axes, reducer);
+        let ours = against_stock(&model, rule, |a| a.leading_axis_sums, 1, 100.0, 0.0);
+        let reduce = first::<Reduce>(&ours);
+        assert_eq!(reduce.axes[0], 0, "{ours}");
+    }
+    for (shape, axes, reducer) in [
+        (vec![7, 320, 7], vec![0, 1], Reducer::Mean),
+        (vec![1, 7, 320, 7], vec![2], Reducer::Mean),
+        (vec![1, 200, 200, 3], vec![1, 2], Reducer::Mean),
+        (vec![1, 7, 320, 7], vec![1, 2], Reducer::Max),
+        // Over the last axes tract sums contiguous runs in another order.
+        (vec![1, 7, 320], vec![1, 2], Reducer::Mean),
+        (vec![1, 7, 320, 1], vec![1, 2, 3], Reducer::Sum),
+    ] {
+        let model = reduce_over(&shape, &axes, reducer);
+        against_stock(&model, rule, |a| a.leading_axis_sums, 0, 100.0, 0.0);
+    }
+}
