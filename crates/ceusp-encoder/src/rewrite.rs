@@ -762,27 +762,23 @@ fn native_depthwise_with(
         return native_int8_depthwise(model, node, planar, scales);
     };
     let c = conv.input_channels();
-    let Some(ConvShape {
+    let Some(shape) = conv_shape(model, node, conv)? else {
+        return Ok(None);
+    };
+    let (Some(geometry), true) = (
+        shape.depthwise_geometry(c),
+        shape.bias.len() == c || shape.bias.len() == 1,
+    ) else {
+        return Ok(None);
+    };
+    let ConvShape {
         batched,
         channels_last,
-        c: c_in,
-        h,
-        w,
-        kernel: (kh, kw),
-        strides: (sy, sx),
-        pads,
         weights: kernel,
         bias,
-    }) = conv_shape(model, node, conv)?
-    else {
-        return Ok(None);
-    };
-    if c_in != c || kernel.len() != c * kh * kw || !(bias.len() == c || bias.len() == 1) {
-        return Ok(None);
-    }
-    let Some(geometry) = Geometry::strided(c, h, w, (kh, kw), pads.0, pads.1, (sy, sx)) else {
-        return Ok(None);
-    };
+        ..
+    } = shape;
+    let (kh, kw) = (geometry.kh, geometry.kw);
     let kernel = kernel.try_as_plain_ram()?.as_slice::<f32>()?;
     let weights = match conv.kernel_fmt {
         // [kh, kw, 1, C]: tap-major already.
@@ -866,79 +862,29 @@ fn native_int8_depthwise(
     {
         return Ok(None);
     }
-    let Some(ConvShape {
-        batched,
-        channels_last,
-        c: c_in,
-        h,
-        w,
-        kernel: (kh, kw),
-        strides: (sy, sx),
-        pads,
-        weights: kernel,
-        bias,
-    }) = conv_shape(model, node, conv)?
-    else {
+    let (Some(shape), Some(q)) = (
+        conv_shape(model, node, conv)?,
+        QuantInputs::of(model, node, c, scales)?,
+    ) else {
         return Ok(None);
     };
     let y = model.outlet_fact(OutletId::new(node.id, 0))?;
-    if c_in != c || kernel.len() != c * kh * kw || y.datum_type != i8::datum_type() {
+    let Some(geometry) = shape.depthwise_geometry(c) else {
+        return Ok(None);
+    };
+    if y.datum_type != i8::datum_type() {
         return Ok(None);
     }
-    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
-    let ints = |t: Option<Arc<Tensor>>| -> TractResult<Option<Vec<i32>>> {
-        let Some(t) = t.filter(|t| !t.datum_type().is_quantized() && t.datum_type().is_integer())
-        else {
-            return Ok(None);
-        };
-        let v = t.cast_to::<i32>()?;
-        Ok(Some(v.try_as_plain_ram()?.as_slice::<i32>()?.to_vec()))
-    };
-    let floats = |t: Option<Arc<Tensor>>| -> TractResult<Option<Vec<f32>>> {
-        let Some(t) = t.filter(|t| t.datum_type() == f32::datum_type()) else {
-            return Ok(None);
-        };
-        Ok(Some(t.try_as_plain_ram()?.as_slice::<f32>()?.to_vec()))
-    };
-    // One value, or one per channel.
-    let per_channel = |v: Vec<i32>| (v.len() == 1 || v.len() == c).then_some(v);
-    let (Some(bias), Some(x0), Some(w0), Some(y0)) = (
-        ints(Some(bias))?.and_then(per_channel),
-        ints(konst(3)?)?.filter(|v| v.len() == 1),
-        ints(konst(5)?)?.and_then(per_channel),
-        ints(konst(7)?)?.filter(|v| v.len() == 1),
-    ) else {
-        return Ok(None);
-    };
-    let (Some(x_scale), Some(w_scale), Some(y_scale)) = (
-        floats(konst(4)?)?.filter(|v| v.len() == 1),
-        floats(konst(6)?)?.filter(|v| v.len() == c),
-        floats(konst(8)?)?.filter(|v| v.len() == 1),
-    ) else {
-        return Ok(None);
-    };
-    // tract's own scales (either way of folding them), per channel: a uniform one is
-    // requantized with a fixed-point multiplier, which `Requantize` does not reproduce.
-    let Some(scale) = scales.get(&node.name).filter(|s| s.len() == c) else {
-        return Ok(None);
-    };
-    let close = scale.iter().zip(&w_scale).all(|(&s, &w)| {
-        let want = x_scale[0] * w / y_scale[0];
-        (s - want).abs() <= want.abs() * 1e-6
-    });
-    if !close || scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
-        return Ok(None);
-    }
-    let at = |v: &[i32], i: usize| if v.len() == 1 { v[0] } else { v[i] };
-    let kernel = kernel.cast_to::<i32>()?;
+    let channels_last = shape.channels_last;
+    let kernel = shape.weights.cast_to::<i32>()?;
     let kernel = kernel.try_as_plain_ram()?;
     let kernel = kernel.as_slice::<i32>()?;
-    let taps = kh * kw;
+    let taps = geometry.kh * geometry.kw;
     // Tap-major, less the weights' zero point: `[kh·kw, C]`.
     let tap_major: Vec<i32> = match conv.kernel_fmt {
-        KernelFormat::HWIO => (0..taps * c).map(|i| kernel[i] - at(&w0, i % c)).collect(),
+        KernelFormat::HWIO => (0..taps * c).map(|i| kernel[i] - q.w0(i % c)).collect(),
         KernelFormat::OIHW | KernelFormat::OHWI => (0..taps * c)
-            .map(|i| kernel[(i % c) * taps + i / c] - at(&w0, i % c))
+            .map(|i| kernel[(i % c) * taps + i / c] - q.w0(i % c))
             .collect(),
     };
     let widest = tap_major
@@ -949,34 +895,28 @@ fn native_int8_depthwise(
     if !requantize::exact_sums(taps, widest) {
         return Ok(None);
     }
-    let Some(geometry) = Geometry::strided(c, h, w, (kh, kw), pads.0, pads.1, (sy, sx)) else {
-        return Ok(None);
-    };
-    let Some(end) = Requantize::new(
-        (0..c).map(|o| at(&bias, o)).collect(),
-        scale.to_vec(),
-        y0[0],
-    ) else {
+    let x0 = q.x0;
+    let Some(end) = Requantize::new(q.bias, q.scale, q.y0) else {
         return Ok(None);
     };
     let weights = tap_major.iter().map(|&w| w as f32).collect();
     let op = NativeDepthwise::new(geometry, channels_last, weights, vec![0.0; c])?
         .with_input_i8(Int8Input {
             scale: 1.0,
-            zero_point: x0[0],
+            zero_point: x0,
             lo: f32::NEG_INFINITY,
             hi: f32::INFINITY,
         })
         .with_requantize(end);
     // Its integer kernel where the CPU has it and it pays (channel-first maps, strides 1
     // and 2, rows of at least `int8::MIN_ROW` outputs).
-    let op = match int8::Int8Kernel::new(geometry, &tap_major, x0[0]) {
+    let op = match int8::Int8Kernel::new(geometry, &tap_major, x0) {
         Some(kernel) if int8::accelerated() && !channels_last && int8::suits(&geometry) => {
             op.with_int8_kernel(kernel)
         }
         _ => op,
     };
-    let op = if batched { op } else { op.unbatched() };
+    let op = if shape.batched { op } else { op.unbatched() };
     let op = if planar { op } else { op.channel_last_only() };
     let planes = op.planar() && !op.runs_int8_kernel();
     match op.output_facts(&[model.outlet_fact(node.inputs[0])?]) {
@@ -1005,6 +945,26 @@ struct ConvShape {
     pads: ((usize, usize), (usize, usize)),
     weights: Arc<Tensor>,
     bias: Arc<Tensor>,
+}
+
+impl ConvShape {
+    /// The [`Geometry`] of a depthwise conv over `c` channels, when the map and the
+    /// weights have them.
+    fn depthwise_geometry(&self, c: usize) -> Option<Geometry> {
+        let (kh, kw) = self.kernel;
+        if self.c != c || self.weights.len() != c * kh * kw {
+            return None;
+        }
+        Geometry::strided(
+            c,
+            self.h,
+            self.w,
+            self.kernel,
+            self.pads.0,
+            self.pads.1,
+            self.strides,
+        )
+    }
 }
 
 /// `node`'s [`ConvShape`], or `None` for a conv the native ops do not take (dilated, not
@@ -1628,63 +1588,12 @@ fn pointwise_conv(
     scales: &TractScales,
 ) -> TractResult<Option<Pointwise>> {
     let (k, m, m_in_kernel) = (layout.k, layout.m, layout.m_in_kernel);
-    let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
-    let mut consts = Vec::with_capacity(8);
-    for i in 1..9 {
-        match konst(i)? {
-            Some(t) => consts.push(t),
-            None => return Ok(None),
-        }
-    }
-    // Plain integers and floats only (a quantized type would carry its own parameters).
-    let ints = |t: &Tensor| -> TractResult<Option<Vec<i32>>> {
-        let dt = t.datum_type();
-        if dt.is_quantized() || !dt.is_integer() {
-            return Ok(None);
-        }
-        let v = t.cast_to::<i32>()?;
-        Ok(Some(v.try_as_plain_ram()?.as_slice::<i32>()?.to_vec()))
-    };
-    let floats = |t: &Tensor| -> TractResult<Option<Vec<f32>>> {
-        if t.datum_type() != f32::datum_type() {
-            return Ok(None);
-        }
-        Ok(Some(t.try_as_plain_ram()?.as_slice::<f32>()?.to_vec()))
-    };
-    let [kernel, bias, x0, x_scale, w0, w_scale, y0, y_scale] = consts.as_slice() else {
-        return Ok(None);
-    };
-    // Per-tensor (one value) or per output channel (`m` values).
-    let per_channel = |v: Vec<i32>| (v.len() == 1 || v.len() == m).then_some(v);
-    let (Some(kernel), Some(bias), Some(x0), Some(w0), Some(y0)) = (
-        ints(kernel)?.filter(|v| v.len() == m * k),
-        ints(bias)?.and_then(per_channel),
-        ints(x0)?.filter(|v| v.len() == 1),
-        ints(w0)?.and_then(per_channel),
-        ints(y0)?.filter(|v| v.len() == 1),
+    let (Some(q), Some(kernel)) = (
+        QuantInputs::of(model, node, m, scales)?,
+        plain_ints(model.outlet_fact(node.inputs[1])?.konst.clone())?.filter(|v| v.len() == m * k),
     ) else {
         return Ok(None);
     };
-    let (Some(x_scale), Some(w_scale), Some(y_scale)) = (
-        floats(x_scale)?.filter(|v| v.len() == 1),
-        floats(w_scale)?.filter(|v| v.len() == m),
-        floats(y_scale)?.filter(|v| v.len() == 1),
-    ) else {
-        return Ok(None);
-    };
-    let Some(scale) = scales.get(&node.name).filter(|s| s.len() == m) else {
-        return Ok(None);
-    };
-    // The plan's scales are the scales of this node (either way of folding them).
-    let close = scale.iter().zip(&w_scale).all(|(&s, &w)| {
-        let want = x_scale[0] * w / y_scale[0];
-        (s - want).abs() <= want.abs() * 1e-6
-    });
-    if !close || scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
-        return Ok(None);
-    }
-    let scale = scale.to_vec();
-    let at = |v: &[i32], i: usize| if v.len() == 1 { v[0] } else { v[i] };
     let mut weights = Vec::with_capacity(m * k);
     for o in 0..m {
         for i in 0..k {
@@ -1693,14 +1602,116 @@ fn pointwise_conv(
             } else {
                 kernel[i * m + o]
             };
-            let Ok(w) = i16::try_from(raw - at(&w0, o)) else {
+            let Ok(w) = i16::try_from(raw - q.w0(o)) else {
                 return Ok(None);
             };
             weights.push(w);
         }
     }
-    let bias: Vec<i32> = (0..m).map(|o| at(&bias, o)).collect();
-    Ok(Pointwise::new(m, k, weights, &bias, x0[0], scale, y0[0]))
+    Ok(Pointwise::new(m, k, weights, &q.bias, q.x0, q.scale, q.y0))
+}
+
+/// The values of a constant of plain integers (not a quantized type) as i32.
+fn plain_ints(t: Option<Arc<Tensor>>) -> TractResult<Option<Vec<i32>>> {
+    let Some(t) = t.filter(|t| !t.datum_type().is_quantized() && t.datum_type().is_integer())
+    else {
+        return Ok(None);
+    };
+    let v = t.cast_to::<i32>()?;
+    Ok(Some(v.try_as_plain_ram()?.as_slice::<i32>()?.to_vec()))
+}
+
+/// The values of a constant of f32.
+fn plain_floats(t: Option<Arc<Tensor>>) -> TractResult<Option<Vec<f32>>> {
+    let Some(t) = t.filter(|t| t.datum_type() == f32::datum_type()) else {
+        return Ok(None);
+    };
+    Ok(Some(t.try_as_plain_ram()?.as_slice::<f32>()?.to_vec()))
+}
+
+/// The constant inputs 2 to 8 of a quantized conv or einsum with `m` output channels (ONNX
+/// `QLinearConv`'s after the activation and kernel: bias, then the zero point and scale of
+/// the activation, the weights and the output), with tract's own combined scales.
+///
+/// Those scales are the very floats of tract's plan ([`TractScales`]): tract folds
+/// `x_scale · w_scale / y_scale` either as written or, when its declutter gets to the
+/// division first, as a product with the reciprocal, and the two differ in the last bit
+/// for some channels, enough to flip the odd int8 step. Only per-channel ones: for a
+/// uniform scale tract requantizes with a fixed-point multiplier (`QScale`) instead of the
+/// `f32` multiply our ops reproduce.
+struct QuantInputs {
+    /// The bias, per output channel.
+    bias: Vec<i32>,
+    /// The activation's zero point.
+    x0: i32,
+    /// The weights' zero point: one, or one per output channel.
+    w0: Vec<i32>,
+    /// The output's zero point.
+    y0: i32,
+    /// tract's combined scale, per output channel.
+    scale: Vec<f32>,
+}
+
+impl QuantInputs {
+    fn of(
+        model: &TypedModel,
+        node: &TypedNode,
+        m: usize,
+        scales: &TractScales,
+    ) -> TractResult<Option<QuantInputs>> {
+        if node.inputs.len() != 9 {
+            return Ok(None);
+        }
+        let konst = |i: usize| model.outlet_fact(node.inputs[i]).map(|f| f.konst.clone());
+        // One value, or one per output channel.
+        let per_channel = |v: Vec<i32>| (v.len() == 1 || v.len() == m).then_some(v);
+        let one = |v: &Vec<i32>| v.len() == 1;
+        let (Some(bias), Some(x0), Some(w0), Some(y0)) = (
+            plain_ints(konst(2)?)?.and_then(per_channel),
+            plain_ints(konst(3)?)?.filter(one),
+            plain_ints(konst(5)?)?.and_then(per_channel),
+            plain_ints(konst(7)?)?.filter(one),
+        ) else {
+            return Ok(None);
+        };
+        let (Some(x_scale), Some(w_scale), Some(y_scale)) = (
+            plain_floats(konst(4)?)?.filter(|v| v.len() == 1),
+            plain_floats(konst(6)?)?.filter(|v| v.len() == m),
+            plain_floats(konst(8)?)?.filter(|v| v.len() == 1),
+        ) else {
+            return Ok(None);
+        };
+        let Some(scale) = scales.get(&node.name).filter(|s| s.len() == m) else {
+            return Ok(None);
+        };
+        // The plan's scales are the scales of this node (either way of folding them).
+        let close = scale.iter().zip(&w_scale).all(|(&s, &w)| {
+            let want = x_scale[0] * w / y_scale[0];
+            (s - want).abs() <= want.abs() * 1e-6
+        });
+        if !close || scale.iter().all(|s| s.to_bits() == scale[0].to_bits()) {
+            return Ok(None);
+        }
+        let bias = (0..m)
+            .map(|o| if bias.len() == 1 { bias[0] } else { bias[o] })
+            .collect();
+        Ok(Some(QuantInputs {
+            bias,
+            x0: x0[0],
+            w0,
+            y0: y0[0],
+            scale: scale.to_vec(),
+        }))
+    }
+
+    /// The weights' zero point of output channel `o`.
+    fn w0(&self, o: usize) -> i32 {
+        if self.w0.len() == 1 {
+            self.w0[0]
+        } else {
+            self.w0[o]
+        }
+    }
 }
 
 /// The combined requantization scale of each quantized einsum and conv in tract's own

@@ -296,6 +296,31 @@ fn wire_depthwise_strided(
     wire_conv(m, x, (c, c, c), k, stride)
 }
 
+/// A `k×k` "same" conv op (padding `k / 2`) of `ci` to `co` channels in `group` groups,
+/// over `N×C×H×W`, quantized with `q_params`.
+fn square_conv(
+    (ci, co, group): (usize, usize, usize),
+    k: usize,
+    stride: usize,
+    q_params: Option<DatumType>,
+) -> Conv {
+    let p = k / 2;
+    Conv {
+        pool_spec: PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: tvec![k, k],
+            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
+            dilations: None,
+            strides: (stride > 1).then(|| tvec![stride, stride]),
+            input_channels: ci,
+            output_channels: co,
+        },
+        kernel_fmt: KernelFormat::OIHW,
+        group,
+        q_params,
+    }
+}
+
 /// A `k×k` conv of `ci` to `co` channels in `group` groups on `x` (`f32 [1, ci, h, w]`),
 /// padding `k / 2`, the given stride, random weights and bias.
 fn wire_conv(
@@ -310,21 +335,7 @@ fn wire_conv(
         .add_const("k", random(&[co, ci / group, k, k], seed, 0.5))
         .unwrap();
     let bias = m.add_const("b", random(&[co], seed - 1, 1.0)).unwrap();
-    let p = k / 2;
-    let conv = Conv {
-        pool_spec: PoolSpec {
-            data_format: DataFormat::NCHW,
-            kernel_shape: tvec![k, k],
-            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
-            dilations: None,
-            strides: (stride > 1).then(|| tvec![stride, stride]),
-            input_channels: ci,
-            output_channels: co,
-        },
-        kernel_fmt: KernelFormat::OIHW,
-        group,
-        q_params: None,
-    };
+    let conv = square_conv((ci, co, group), k, stride, None);
     let name = if group > 1 { "dwconv" } else { "conv" };
     m.wire_node(name, conv, &[x, kernel, bias]).unwrap()[0]
 }
@@ -926,21 +937,7 @@ fn quantized_depthwise(c: usize, (h, w): (usize, usize), k: usize, stride: usize
     ] {
         wires.push(m.add_const(name, t).unwrap());
     }
-    let p = k / 2;
-    let conv = Conv {
-        pool_spec: PoolSpec {
-            data_format: DataFormat::NCHW,
-            kernel_shape: tvec![k, k],
-            padding: PaddingSpec::Explicit(tvec![p, p], tvec![p, p]),
-            dilations: None,
-            strides: (stride > 1).then(|| tvec![stride, stride]),
-            input_channels: c,
-            output_channels: c,
-        },
-        kernel_fmt: KernelFormat::OIHW,
-        group: c,
-        q_params: Some(i8::datum_type()),
-    };
+    let conv = square_conv((c, c, c), k, stride, Some(i8::datum_type()));
     let y = m.wire_node("dwconv", conv, &wires).unwrap()[0];
     m.select_output_outlets(&[y]).unwrap();
     m
