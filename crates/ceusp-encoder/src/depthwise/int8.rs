@@ -143,7 +143,8 @@ impl Int8Kernel {
     }
 
     /// One channel-first image: `y` (`C×out_h×out_w` i8) from `x` (`C×h×w` i8) through
-    /// `end`. `false` when a size does not match or the CPU lacks the kernel.
+    /// `end`; `false` when a size does not match. On a CPU without the kernel it runs the
+    /// scalar reference (the op takes the float kernels there instead).
     pub fn image(
         &self,
         x: &[i8],
@@ -182,13 +183,19 @@ impl Int8Kernel {
             out,
         } = scratch;
         // Slack past the plane for the 16-byte loads of the word builder and the 16-word
-        // loads of the last block (whose outputs past `flat` are dropped).
+        // loads of the last block. The bytes are refilled (the border is this op's zero
+        // point); the words past the plane only ever meet zero weights or outputs that are
+        // dropped, so whatever an earlier op left there does.
         bytes.clear();
         bytes.resize(self.rows * byte_pitch + 32, self.border);
-        quads.clear();
-        quads.resize(self.blocks() * 16 + max_offset + 16, 0);
-        sums.resize(self.blocks() * 16, 0.0);
-        out.resize(self.blocks() * 16, 0);
+        let words = self.blocks() * 16 + max_offset + 16;
+        if quads.len() < words {
+            quads.resize(words, 0);
+        }
+        if !vector {
+            sums.resize(self.blocks() * 16, 0.0);
+            out.resize(self.blocks() * 16, 0);
+        }
         let groups = self.offsets.len();
         for c in 0..g.c {
             let plane = &x[c * hw_in..(c + 1) * hw_in];
