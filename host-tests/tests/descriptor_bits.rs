@@ -15,9 +15,9 @@ use sha2::{Digest, Sha256};
 
 /// (kernel ISA, model, case, SHA-256 of the descriptor's little-endian f32 bits).
 /// Recorded for the three-style bundled model on a Zen 5 EPYC (AVX-512 VNNI): the f32
-/// model's, and the int8 model's as re-quantized with percentile calibration. An AVX2
+/// model's, and the int8 model's as re-quantized with int8 depthwise convs (2026-12-25). An AVX2
 /// host prints its values to record (the f32 model's went when its stride-2 depthwise
-/// convs moved to our fused kernel, the int8 model's with the re-quantized file).
+/// convs moved to our fused kernel, the int8 model's with each re-quantized file).
 const RECORDED: &[(&str, &str, &str, &str)] = &[
     (
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
@@ -41,19 +41,19 @@ const RECORDED: &[(&str, &str, &str, &str)] = &[
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "int8",
         "drone_H80",
-        "be50d89dd63d90c48521696df80152027bd20c3863f862f7d8832ead4c47d06b",
+        "4e67dcd40bc8f0360a04569b96acea467215ddfbd7372d324529f80143ab5415",
     ),
     (
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "int8",
         "sat_H80",
-        "1d60bf7d03b91118cd2902b34e55985d97d7fe81eecb137234077c467f045149",
+        "a1eab935ceb9edbe8f2b62071a476aa72594fb7d2d44da7a54bdb0f8ac3a9a80",
     ),
     (
         "x86_64,avx,avx2,fma,f16c,avx512f,avx512vnni,avxvnni",
         "int8",
         "drone_H80_posed",
-        "3596d26104850bcfe21bdbe07042829de6ae2c060a898af69331d25cd8d5aa9b",
+        "f0bef3d247407e83c6e4e7856ef2b00f7f12f330eb59fccc47803dc7effdedbb",
     ),
 ];
 

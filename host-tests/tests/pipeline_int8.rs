@@ -280,16 +280,19 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
         println!("new model, {precision}: exact rewrites {e:?}; all {a:?}");
         if precision == "int8" {
             // All 16 depthwise convs run natively (the four stride-2 ones too); where the
-            // CPU has our kernels, all 37 quantized 1×1 convs (the RCA's channel MLPs on
-            // pooled maps included) and the six the recipe keeps float.
+            // CPU has our kernels, all 40 quantized 1×1 convs (the RCA's channel MLPs on
+            // pooled maps included) and the three the recipe keeps float.
             assert_eq!(a.native_depthwise, 16, "{a:?}");
-            // Plane by plane: the stride-1 112² and 56² float islands and the stride-2
-            // 112² → 56² one; the 28² ones go to i8 and stay channel-last.
-            assert_eq!(a.planar_depthwise, 3, "{a:?}");
+            // Plane by plane: the two float depthwise convs in front of the first int8
+            // one (stride-1 112², stride-2 112² → 56²). The 14 int8 ones run on the
+            // integer kernel where the CPU has AVX-512 VNNI (rows of 14 or more); without
+            // it the stride-1 56² and 28² ones run plane by plane on the float kernels.
+            let vnni = ceusp_encoder::depthwise::int8::accelerated();
+            assert_eq!(a.planar_depthwise, if vnni { 2 } else { 4 }, "{a:?}");
             let int8 = ceusp_encoder::pointwise::kernel::accelerated();
-            assert_eq!(e.native_pointwise, if int8 { 37 } else { 0 }, "{e:?}");
+            assert_eq!(e.native_pointwise, if int8 { 40 } else { 0 }, "{e:?}");
             let float = ceusp_encoder::pointwise::kernel_f32::accelerated();
-            assert_eq!(e.native_pointwise_f32, if float { 6 } else { 0 }, "{e:?}");
+            assert_eq!(e.native_pointwise_f32, if float { 3 } else { 0 }, "{e:?}");
         } else {
             // The stride-1 112², 56² and 28² convs and the stride-2 112² → 56² one (each
             // with its ReLU6 behind).

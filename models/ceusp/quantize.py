@@ -8,7 +8,9 @@ The recipe measured for tract-onnx (models issue): opset-16 legacy export ->
 weights, and only the pointwise 1x1 convs and MatMuls quantized. Per backbone
 family (``RECIPES``): ConvNeXt uses symmetric activations and ``per_channel=False``
 (tract fuses a uniform requantization scale fastest); EfficientNet-Lite needs
-per-channel weights, asymmetric activations and its first six pointwise convs in float. Depthwise 7x7 convs, the stem, the RCA spatial conv
+per-channel weights, asymmetric activations, its first three pointwise convs in float
+and the depthwise convs after them int8 (``depthwise``: no float island between two int8
+convs). ConvNeXt's depthwise 7x7 convs, the stem, the RCA spatial conv
 and the heads' Gemms stay float: QDQ around LayerNorm breaks tract's
 declutter, and a quantized Gemm becomes com.microsoft.QGemm, which tract lacks.
 
@@ -50,8 +52,8 @@ STANDARD_DOMAINS = {"", "ai.onnx"}
 RECIPES: dict[str, dict] = {
     "convnext": {"per_channel": False, "activation_symmetric": True, "float_first": 0, "calibrate": "minmax",
                  "depthwise": False},
-    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 6, "calibrate": "percentile",
-                          "depthwise": False},
+    "efficientnet_lite": {"per_channel": True, "activation_symmetric": False, "float_first": 3, "calibrate": "percentile",
+                          "depthwise": True},
 }
 
 # How activation ranges are read off the calibration images (onnxruntime's calibrators).
@@ -239,8 +241,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--recipe", choices=sorted(RECIPES), help="default: from the graph (recipe_for)")
     parser.add_argument("--calibrate", choices=CALIBRATORS, help="activation-range calibrator (default: the recipe's)")
     parser.add_argument("--float-first", type=int, help="leading pointwise convs kept float (default: the recipe's)")
-    parser.add_argument("--int8-depthwise", action="store_true", default=None,
-                        help="quantize the depthwise convs after the float ones too (QLinearConv with group = channels)")
+    parser.add_argument("--int8-depthwise", action=argparse.BooleanOptionalAction, default=None,
+                        help="quantize the depthwise convs after the float ones too (QLinearConv with group = channels; "
+                             "default: the recipe's)")
     args = parser.parse_args(argv)
     proto = onnx.load(str(args.onnx))
     size = int(proto.graph.input[0].type.tensor_type.shape.dim[-1].dim_value)
@@ -254,7 +257,7 @@ def main(argv: list[str] | None = None) -> dict:
     report = {
         "recipe": {"name": recipe, **RECIPES[recipe], **({"calibrate": args.calibrate} if args.calibrate else {}),
                    **({"float_first": args.float_first} if args.float_first is not None else {}),
-                   **({"depthwise": True} if args.int8_depthwise else {})},
+                   **({"depthwise": args.int8_depthwise} if args.int8_depthwise is not None else {})},
         "quantized_ops": quantized_node_count(args.out),
         "calibration_images": args.calibration,
         "centred_cosine": compare(args.onnx, args.out, ImageCache(held_out, size, progress=False).array),

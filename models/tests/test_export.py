@@ -103,8 +103,9 @@ def test_int8_depthwise_quantizes_the_depthwise_convs_fed_by_int8_ones(tiny_data
     # by a quantized 1x1 conv (through the residual sum's quantizer).
     assert depthwise and len(depthwise) < sum(n.op_type == "Conv" and "conv_dw" in n.name for n in model.graph.node)
     assert set(int8_nodes(model, 0, False)) < chosen
-    base = quantize(f32, run / "pw.onnx", images, recipe="efficientnet_lite", float_first=0)
-    dw = quantize(f32, run / "dw.onnx", images, recipe="efficientnet_lite", float_first=0, depthwise=True)
+    base = quantize(f32, run / "pw.onnx", images, recipe="efficientnet_lite", float_first=0, depthwise=False)
+    # The EfficientNet-Lite recipe quantizes them by default.
+    dw = quantize(f32, run / "dw.onnx", images, recipe="efficientnet_lite", float_first=0)
     added = quantized_node_count(dw)["QLinearConv"] - quantized_node_count(base)["QLinearConv"]
     assert added == len(depthwise)
     assert compare(f32, dw, images[:5])["mean"] > 0.9

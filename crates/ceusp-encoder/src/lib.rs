@@ -37,6 +37,7 @@ pub mod preprocess;
 #[allow(unsafe_code)]
 pub mod quantize;
 pub mod rewrite;
+pub mod scale;
 
 pub use rewrite::{Applied, Rewrites};
 

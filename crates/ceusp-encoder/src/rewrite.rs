@@ -24,6 +24,8 @@
 //! - [`native_quantize`]: the activation quantizers on our vectorised [`NativeQuantizeI8`].
 //! - [`native_clamp`]: where tract's int8 matmul runs, the i32 `Min` then `Max` before
 //!   each int8 conv's cast as one pass of our [`NativeClampI32`].
+//! - [`native_scale`]: where tract's int8 matmul runs, the per-channel requantizing
+//!   `Scale` and the zero point's `Add` behind it as one pass of our [`NativeScaleI32`].
 //! - [`drop_zero_weight_offsets`]: where tract's int8 matmul runs (no AVX2), its
 //!   correction for the weights' zero point is dropped when that zero point is 0
 //!   (symmetric weights): `x − 0 · Σa` is `x`, and `Σa` was a pass over the activations.
@@ -57,6 +59,7 @@ use super::direct::{self, DirectConv, NativeDirectConv};
 use super::lut::NativeLut;
 use super::pointwise::{self, NativePointwiseF32, NativePointwiseI8, Pointwise, PointwiseF32};
 use super::quantize::NativeQuantizeI8;
+use super::scale::NativeScaleI32;
 
 /// Which rewrites run. [`crate::Encoder::load`] uses [`Rewrites::ALL`];
 /// [`Rewrites::NONE`] is stock tract (what the benchmark compares against).
@@ -94,6 +97,8 @@ pub struct Rewrites {
     pub zero_weight_offsets: bool,
     /// [`native_clamp`]: i32 `Min` then `Max` as one [`NativeClampI32`].
     pub native_clamp: bool,
+    /// [`native_scale`]: per-channel `Scale` (and its zero point) as one [`NativeScaleI32`].
+    pub native_scale: bool,
     /// [`native_lut`]: byte lookup tables (GELU) run vectorised ([`NativeLut`]).
     pub native_lut: bool,
 }
@@ -114,6 +119,7 @@ impl Rewrites {
         native_quantize: true,
         zero_weight_offsets: true,
         native_clamp: true,
+        native_scale: true,
         native_lut: true,
     };
     /// None: tract's `into_optimized` as is.
@@ -131,6 +137,7 @@ impl Rewrites {
         native_quantize: false,
         zero_weight_offsets: false,
         native_clamp: false,
+        native_scale: false,
         native_lut: false,
     };
 }
@@ -170,6 +177,8 @@ pub struct Applied {
     pub zero_weight_offsets: usize,
     /// i32 `Min` + `Max` pairs now run as [`NativeClampI32`].
     pub native_clamp: usize,
+    /// Per-channel `Scale`s now run as [`NativeScaleI32`].
+    pub native_scale: usize,
     /// Lookup tables now run as [`NativeLut`].
     pub native_lut: usize,
 }
@@ -279,6 +288,7 @@ fn optimize_with(
         true,
     );
     let clamps = add_at(rewrites.native_clamp, Arc::new(native_clamp), true);
+    let scales_i32 = add_at(rewrites.native_scale, Arc::new(native_scale), true);
     // After tract's declutter, which would fold the unit axes back in.
     let leading_sums = add_at(rewrites.leading_axis_sums, Arc::new(leading_axis_sum), true);
     model.optimize_with_session(&mut codegen.session())?;
@@ -296,6 +306,7 @@ fn optimize_with(
         native_quantize: quantize.load(Ordering::Relaxed),
         zero_weight_offsets: zero_offsets.load(Ordering::Relaxed),
         native_clamp: clamps.load(Ordering::Relaxed),
+        native_scale: scales_i32.load(Ordering::Relaxed),
         native_lut: lut.load(Ordering::Relaxed),
     };
     Ok((model, applied))
@@ -1882,6 +1893,77 @@ pub fn native_clamp(model: &TypedModel, node: &TypedNode) -> TractResult<Option<
     let input = patch.tap_model(model, x)?;
     let wire = patch.wire_node(&node.name, NativeClampI32 { lo, hi }, &[input])?[0];
     patch.shunt_outside(model, OutletId::new(node.id, 0), wire)?;
+    Ok(Some(patch))
+}
+
+/// Replaces tract's `Scale` of an i32 map by a constant f32 multiplier that varies along
+/// one axis (per-channel requantization; a uniform one tract turns into a fixed-point
+/// `QScale` itself), and the `Add` of a one-element i32 constant behind it where the
+/// `Scale` feeds only that, by [`NativeScaleI32`]: the same integers in one pass.
+pub fn native_scale(model: &TypedModel, node: &TypedNode) -> TractResult<Option<TypedModelPatch>> {
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    use tract_onnx::tract_core::ops::quant::Scale;
+    let Some(op) = node.op_as::<TypedBinOp>() else {
+        return Ok(None);
+    };
+    if !op.0.is::<Scale>() || node.inputs.len() != 2 {
+        return Ok(None);
+    }
+    let (af, xf) = (
+        model.outlet_fact(node.inputs[0])?,
+        model.outlet_fact(node.inputs[1])?,
+    );
+    let (Some(a), Some(shape)) = (&af.konst, xf.shape.as_concrete()) else {
+        return Ok(None);
+    };
+    if a.datum_type() != f32::datum_type()
+        || xf.datum_type != i32::datum_type()
+        || node.outputs[0].fact.datum_type != i32::datum_type()
+        || node.outputs[0].fact.shape != xf.shape
+        || a.rank() > shape.len()
+    {
+        return Ok(None);
+    }
+    // The multiplier's one non-unit axis, aligned to the map's trailing axes.
+    let lead = shape.len() - a.rank();
+    let varying: Vec<usize> = (0..a.rank()).filter(|&i| a.shape()[i] != 1).collect();
+    let [k] = varying[..] else {
+        return Ok(None);
+    };
+    let axis = lead + k;
+    if shape[axis] != a.shape()[k] {
+        return Ok(None);
+    }
+    let scale = a.try_as_plain_ram()?.as_slice::<f32>()?.to_vec();
+    let inner = shape[axis + 1..].iter().product::<usize>();
+    if inner == 0 {
+        return Ok(None);
+    }
+    // The zero point's `Add`, when the `Scale` feeds it alone.
+    let out = OutletId::new(node.id, 0);
+    let mut last = out;
+    let mut zero_point = 0;
+    if let [succ] = model.outlet_successors(out) {
+        let add = model.node(succ.node);
+        if is_bin_op(add, "Add") && add.outputs[0].fact.datum_type == i32::datum_type() {
+            let other = add.inputs[1 - succ.slot];
+            if let Some(c) = i32_scalar(model, other)? {
+                if add.outputs[0].fact.shape == xf.shape {
+                    zero_point = c;
+                    last = OutletId::new(add.id, 0);
+                }
+            }
+        }
+    }
+    let mut patch = patch_once("native-scale", &node.name);
+    let input = patch.tap_model(model, node.inputs[1])?;
+    let op = NativeScaleI32 {
+        scale,
+        inner,
+        zero_point,
+    };
+    let wire = patch.wire_node(&node.name, op, &[input])?[0];
+    patch.shunt_outside(model, last, wire)?;
     Ok(Some(patch))
 }
 

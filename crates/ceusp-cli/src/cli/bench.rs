@@ -56,7 +56,7 @@ pub struct BenchArgs {
     /// `native-pointwise-f32`, `native-depthwise`, `planar-depthwise` (wide channel-first
     /// depthwise maps transposed for the channel-last kernel instead), `native-direct-conv`
     /// (the stem through tract's im2col matmul), `native-broadcast-mul`,
-    /// `native-quantize`, `native-lut`, `zero-weight-offsets`, `native-clamp`.
+    /// `native-quantize`, `native-lut`, `zero-weight-offsets`, `native-clamp`, `native-scale`.
     #[arg(long, value_name = "REWRITE", conflicts_with_all = ["stock_tract", "no_native_kernels"])]
     pub without: Vec<String>,
 }
@@ -76,6 +76,7 @@ fn all_but(names: &[String]) -> Result<Rewrites, String> {
             "native-lut" => r.native_lut = false,
             "zero-weight-offsets" => r.zero_weight_offsets = false,
             "native-clamp" => r.native_clamp = false,
+            "native-scale" => r.native_scale = false,
             other => return Err(format!("--without {other}: not a rewrite this flag knows")),
         }
     }
@@ -99,6 +100,7 @@ pub fn run(args: BenchArgs) -> Result<(), Box<dyn std::error::Error>> {
             native_broadcast_mul: false,
             native_quantize: false,
             native_clamp: false,
+            native_scale: false,
             native_lut: false,
             ..Rewrites::ALL
         }

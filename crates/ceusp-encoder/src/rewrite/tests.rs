@@ -494,6 +494,42 @@ fn native_clamp_on_a_quantized_conv() {
     assert_eq!(has::<NativeClampI32>(&ours), 1, "{ours}");
 }
 
+/// tract's per-channel requantizing `Scale` and the zero point's `Add` behind it as one
+/// [`NativeScaleI32`], to the bit; on the per-channel quantized conv, where tract keeps
+/// them (a uniform scale it turns into a fixed-point `QScale` itself, left alone).
+#[test]
+fn native_scale_on_a_quantized_conv() {
+    use crate::scale::NativeScaleI32;
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    let rule = only(|r| r.native_scale = true);
+    for (scales, fires) in [
+        (tensor1(&[0.02f32, 0.031, 0.011, 0.05, 0.007]), 1),
+        (tensor1(&[0.02f32; 5]), 0),
+    ] {
+        let mut m = TypedModel::default();
+        let x = m.add_source("x", f32::fact([1, 3, 4, 6])).unwrap();
+        let y = wire_quantized_pointwise_k0(&mut m, x, 5, scales, tensor1(&[0i32; 5]));
+        m.select_output_outlets(&[y]).unwrap();
+        let ours = against_stock(&m, rule, |a| a.native_scale, fires, 8.0, 0.0);
+        assert_eq!(has::<NativeScaleI32>(&ours), fires, "{ours}");
+        if fires == 1 {
+            // The zero point's `Add` went in with it.
+            let zero_point = ours
+                .nodes()
+                .iter()
+                .find_map(|n| n.op_as::<NativeScaleI32>())
+                .map(|op| op.zero_point);
+            let adds = ours
+                .nodes()
+                .iter()
+                .filter(|n| n.op_as::<TypedBinOp>().is_some_and(|b| b.0.name() == "Add"))
+                .filter(|n| n.outputs[0].fact.datum_type == i32::datum_type())
+                .count();
+            assert_eq!((zero_point, adds), (Some(2), 0), "{ours}");
+        }
+    }
+}
+
 #[test]
 fn native_pointwise_on_a_per_channel_quantized_pointwise_conv() {
     let fires = pointwise::kernel::accelerated() as usize;
