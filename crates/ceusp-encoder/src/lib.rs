@@ -10,8 +10,9 @@
 //! the CPU found at run time: the depthwise convolution ([`depthwise`]), the 1×1
 //! convolution, quantized with its requantization fused or float ([`pointwise`]), the
 //! stem's full convolution over three channels ([`direct`]), the broadcast product
-//! ([`broadcast`]), the int8 activation quantizer ([`quantize`]) and the int8 GELU
-//! lookup table ([`lut`]).
+//! ([`broadcast`]), the int8 activation quantizer ([`quantize`]), the int8 GELU
+//! lookup table ([`lut`]) and, where tract's own int8 matmul runs, the clamp and the
+//! per-channel requantization on its i32 output ([`clamp`], [`scale`]).
 //!
 //! ```no_run
 //! use ceusp_encoder::{Encoder, InputContract};
