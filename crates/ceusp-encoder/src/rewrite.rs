@@ -1901,12 +1901,7 @@ pub fn native_clamp(model: &TypedModel, node: &TypedNode) -> TractResult<Option<
 /// `QScale` itself), and the `Add` of a one-element i32 constant behind it where the
 /// `Scale` feeds only that, by [`NativeScaleI32`]: the same integers in one pass.
 pub fn native_scale(model: &TypedModel, node: &TypedNode) -> TractResult<Option<TypedModelPatch>> {
-    use tract_onnx::tract_core::ops::binary::TypedBinOp;
-    use tract_onnx::tract_core::ops::quant::Scale;
-    let Some(op) = node.op_as::<TypedBinOp>() else {
-        return Ok(None);
-    };
-    if !op.0.is::<Scale>() || node.inputs.len() != 2 {
+    if !is_bin_op(node, "Scale") {
         return Ok(None);
     }
     let (af, xf) = (
