@@ -61,8 +61,9 @@ impl EvalOp for NativeScaleI32 {
         let mut output = input.into_tensor();
         let mut view = output.try_as_plain_ram_mut()?;
         let ys = view.as_slice_mut::<i32>()?;
+        let run = self.scale.len() * self.inner;
         ensure!(
-            self.inner > 0 && ys.len() % (self.scale.len() * self.inner) == 0,
+            run > 0 && ys.len() % run == 0,
             "NativeScaleI32: {} elements are not whole runs of {} channels × {}",
             ys.len(),
             self.scale.len(),
