@@ -285,7 +285,7 @@ fn graph_rewrites_keep_the_descriptors_of_the_new_model() {
             assert_eq!(a.native_depthwise, 16, "{a:?}");
             // Plane by plane: the two float depthwise convs in front of the first int8
             // one (stride-1 112², stride-2 112² → 56²). The 14 int8 ones run on the
-            // integer kernel where the CPU has AVX-512 VNNI (rows of 14 or more); without
+            // integer kernel where the CPU has AVX-512 VNNI (rows of 7 or more: all); without
             // it the stride-1 56² and 28² ones run plane by plane on the float kernels.
             let vnni = ceusp_encoder::depthwise::int8::accelerated();
             assert_eq!(a.planar_depthwise, if vnni { 2 } else { 4 }, "{a:?}");

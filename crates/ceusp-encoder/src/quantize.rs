@@ -2,9 +2,11 @@
 //! the CPU it runs on, in place of tract's element-wise `QuantizeLinearI8`.
 //!
 //! tract rounds half to even with a bit trick in generic Rust built for the baseline
-//! (SSE2 on x86-64, which has no rounding instruction). This op computes the same integers (half to even, then the zero point, saturated) with
-//! the rounding instruction of AVX-512, AVX2 (`roundps`) or NEON (`frintn`), picked at
-//! run time on x86-64. The rewrite [`super::rewrite::native_quantize`] places it after
+//! (SSE2 on x86-64, which has no rounding instruction). This op computes the same integers
+//! (half to even, then the zero point, saturated): on x86-64 with the conversion of
+//! AVX-512 or AVX2 in its default rounding and their saturating narrowing, picked at run
+//! time; elsewhere as the compiler vectorises the scalar definition (NEON's `frintn` and
+//! saturating `fcvtzs`). The rewrite [`super::rewrite::native_quantize`] places it after
 //! tract's own fusions, on the quantizers those left.
 
 use tract_onnx::prelude::*;
@@ -88,16 +90,68 @@ pub fn quantize_i8(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
     quantize(xs, scale, zero_point, ys)
 }
 
+/// 16 at a time: the product clamped to ±1e9 (an integer, so clamping before rounding is
+/// clamping after), converted with the default rounding (half to even), NaN lanes masked
+/// to 0, then the zero point and a saturating narrowing. The compiler's own loop took
+/// about 1 ns an element (Rust's saturating `as i32` does not vectorise on x86).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
+#[allow(unsafe_code)]
 fn quantize_avx512(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
-    quantize(xs, scale, zero_point, ys)
+    use std::arch::x86_64::*;
+    let n = xs.len().min(ys.len());
+    let full = n / 16 * 16;
+    let (s, lo, hi) = (
+        _mm512_set1_ps(scale),
+        _mm512_set1_ps(-1e9),
+        _mm512_set1_ps(1e9),
+    );
+    let z = _mm512_set1_epi32(zero_point as i32);
+    for i in (0..full).step_by(16) {
+        // SAFETY: `i + 16 ≤ full ≤ xs.len()`.
+        let v = _mm512_mul_ps(unsafe { _mm512_loadu_ps(xs.as_ptr().add(i)) }, s);
+        let ordered = _mm512_cmp_ps_mask::<_CMP_ORD_Q>(v, v);
+        let q = _mm512_maskz_cvtps_epi32(ordered, _mm512_max_ps(_mm512_min_ps(v, hi), lo));
+        let b = _mm512_cvtsepi32_epi8(_mm512_add_epi32(q, z));
+        // SAFETY: `i + 16 ≤ full ≤ ys.len()`.
+        unsafe { _mm_storeu_si128(ys.as_mut_ptr().add(i).cast(), b) };
+    }
+    quantize(&xs[full..n], scale, zero_point, &mut ys[full..n]);
 }
 
+/// [`quantize_avx512`]'s arithmetic, 32 at a time, narrowed by two saturating packs and a
+/// permute that undoes their lane interleave.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
 fn quantize_avx2(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
-    quantize(xs, scale, zero_point, ys)
+    use std::arch::x86_64::*;
+    let n = xs.len().min(ys.len());
+    let full = n / 32 * 32;
+    let (s, lo, hi) = (
+        _mm256_set1_ps(scale),
+        _mm256_set1_ps(-1e9),
+        _mm256_set1_ps(1e9),
+    );
+    let z = _mm256_set1_epi32(zero_point as i32);
+    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    for i in (0..full).step_by(32) {
+        let q = |k: usize| {
+            // SAFETY: `i + 8 · k + 8 ≤ full ≤ xs.len()`.
+            let v = _mm256_mul_ps(unsafe { _mm256_loadu_ps(xs.as_ptr().add(i + 8 * k)) }, s);
+            let ordered = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_ORD_Q>(v, v));
+            let r = _mm256_cvtps_epi32(_mm256_max_ps(_mm256_min_ps(v, hi), lo));
+            _mm256_add_epi32(_mm256_and_si256(r, ordered), z)
+        };
+        let (ab, cd) = (
+            _mm256_packs_epi32(q(0), q(1)),
+            _mm256_packs_epi32(q(2), q(3)),
+        );
+        let b = _mm256_permutevar8x32_epi32(_mm256_packs_epi16(ab, cd), order);
+        // SAFETY: `i + 32 ≤ full ≤ ys.len()`.
+        unsafe { _mm256_storeu_si256(ys.as_mut_ptr().add(i).cast(), b) };
+    }
+    quantize(&xs[full..n], scale, zero_point, &mut ys[full..n]);
 }
 
 /// A build of [`quantize_i8`].

@@ -4,13 +4,16 @@
 //! kernels take one tap per instruction).
 //!
 //! Channel by channel, on the channel-first maps tract's int8 1×1 convs write, so no
-//! transpose: the plane is copied into a bordered byte plane (`x + 128`; the border holds
-//! the zero point, `x0 + 128`), and the four-byte window at every stride-th column becomes
-//! a word (`quads`, rows a fixed pitch apart). Each output row then runs in blocks of 16
-//! (the last one masked), `kh · ⌈kw / 4⌉` instructions a block, requantized in registers
-//! and stored straight into the output. The sum `Σ (x + 128) · w − (x0 + 128) · Σ w` is
-//! exact in i32 and equals the float kernels' exact one, so the output is the same bytes
-//! (the tests check both against each other, and the rewrite's against tract).
+//! transpose. Each input row goes into registers once (`x + 128`, with the border holding
+//! the zero point, `x0 + 128`), and a permute and a byte shuffle turn it into the four-byte
+//! window at every stride-th column, a word (`quads`, rows a fixed pitch apart). The
+//! outputs then run in blocks of 16, `kh · ⌈kw / 4⌉` instructions a block (unrolled for
+//! 3×3 and 5×5), requantized in registers: row by row, stored straight into the output,
+//! or on 7² maps over the flattened plane (a row would fill half a block). The sum
+//! `Σ (x + 128) · w − (x0 + 128) · Σ w` is exact in i32 and equals the float kernels'
+//! exact one, so the output is the same bytes (the tests check the vector kernel, the
+//! scalar reference and the float kernels against each other, and the rewrite against
+//! tract).
 
 use super::kernel::Geometry;
 use super::requantize::Requantize;
@@ -40,16 +43,23 @@ pub struct Int8Kernel {
 /// The byte and word copies one image's channels go through, kept between calls.
 #[derive(Default)]
 pub struct Int8Scratch {
+    /// The scalar reference's bordered byte plane.
     bytes: Vec<u8>,
+    /// One channel's words.
     quads: Vec<u32>,
+    /// The scalar reference's sums.
     sums: Vec<f32>,
+    /// Outputs over the flattened plane, before their rows are copied out.
     out: Vec<i8>,
 }
 
 /// Fewest outputs per row for the kernel to pay: below, each channel's few outputs leave
-/// its setup (border copy, word layout) dominant. Measured on EfficientNet-Lite0's int8
-/// maps against the float kernels: 0.35–0.8× their time at 56² to 14², 1.3–1.9× at 7².
-pub const MIN_ROW: usize = 14;
+/// its setup (words, weights, requantization constants) dominant. On EfficientNet-Lite0's
+/// int8 maps it beat the float kernels (and their transposes) at every size, 7² included.
+pub const MIN_ROW: usize = 7;
+
+/// Widest input row, in 64-byte pieces (a register each while its words are built).
+pub const MAX_PIECES: usize = 2;
 
 /// Whether the kernel pays on `g` ([`MIN_ROW`]).
 pub fn suits(g: &Geometry) -> bool {
@@ -78,7 +88,12 @@ impl Int8Kernel {
             return None;
         }
         let border = u8::try_from(x0 + 128).ok()?;
-        if taps.iter().any(|w| i8::try_from(*w).is_err()) || g.out_h == 0 || g.out_w == 0 {
+        if taps.iter().any(|w| i8::try_from(*w).is_err())
+            || g.out_h == 0
+            || g.out_w == 0
+            || g.w > 64 * MAX_PIECES
+            || g.pad_left > 16
+        {
             return None;
         }
         let groups = g.kw.div_ceil(4);
@@ -182,23 +197,49 @@ impl Int8Kernel {
             sums,
             out,
         } = scratch;
-        // Slack past the plane for the 16-byte loads of the word builder and the 16-word
-        // loads of the last block. The bytes are refilled (the border is this op's zero
-        // point); the words past the plane only ever meet zero weights or outputs that are
-        // dropped, so whatever an earlier op left there does.
-        bytes.clear();
-        bytes.resize(self.rows * byte_pitch + 32, self.border);
-        let words = self.blocks() * 16 + max_offset + 16;
+        // Slack past the plane for the 16-word loads of the last block. The words past the
+        // plane only ever meet zero weights or outputs that are dropped, so whatever an
+        // earlier op left there does.
+        let words = (self.blocks() * 16 + max_offset).max(plane_quads) + 16;
         if quads.len() < words {
             quads.resize(words, 0);
         }
-        if !vector {
-            sums.resize(self.blocks() * 16, 0.0);
+        if out.len() < self.blocks() * 16 {
             out.resize(self.blocks() * 16, 0);
+        }
+        if !vector {
+            // The reference's bordered byte plane (refilled: the border is this op's zero
+            // point) and its sums.
+            bytes.clear();
+            bytes.resize(self.rows * byte_pitch + 4, self.border);
+            sums.resize(self.blocks() * 16, 0.0);
         }
         let groups = self.offsets.len();
         for c in 0..g.c {
             let plane = &x[c * hw_in..(c + 1) * hw_in];
+            if vector {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `vector` only where `accelerated` found AVX-512 VNNI; the buffers
+                // are sized above for every load and store.
+                #[allow(unsafe_code)]
+                unsafe {
+                    let dst = &mut y[c * hw_out..(c + 1) * hw_out];
+                    let w = &self.weights[c * groups..(c + 1) * groups];
+                    x86::plane_words(g, s, self.row_quads, self.border, plane, quads);
+                    x86::channel(
+                        &quads[..],
+                        &self.offsets,
+                        w,
+                        self.correction[c],
+                        end,
+                        c,
+                        (self.pitch(), g.out_w, self.blocks()),
+                        out,
+                        dst,
+                    );
+                }
+                continue;
+            }
             for iy in 0..g.h {
                 let r = iy + g.pad_top;
                 if r >= self.rows {
@@ -211,45 +252,20 @@ impl Int8Kernel {
                 }
             }
             let w = &self.weights[c * groups..(c + 1) * groups];
-            if vector {
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: `vector` only where `accelerated` found AVX-512 VNNI; the buffers
-                // are sized above for every load.
-                #[allow(unsafe_code)]
-                unsafe {
-                    let geometry = (self.pitch(), g.out_w);
-                    let dst = &mut y[c * hw_out..(c + 1) * hw_out];
-                    x86::channel(
-                        s,
-                        bytes,
-                        &mut quads[..],
-                        plane_quads,
-                        &self.offsets,
-                        w,
-                        self.correction[c],
-                        end,
-                        c,
-                        geometry,
-                        dst,
-                    );
-                }
-                continue;
-            } else {
-                for (i, q) in quads[..plane_quads].iter_mut().enumerate() {
-                    *q = u32::from_le_bytes(core::array::from_fn(|t| bytes[s * i + t]));
-                }
-                for (o, sum) in sums.iter_mut().enumerate() {
-                    let mut acc = self.correction[c];
-                    for (&off, &wq) in self.offsets.iter().zip(w) {
-                        let (xb, wb) = (quads[o + off].to_le_bytes(), wq.to_le_bytes());
-                        acc += (0..4)
-                            .map(|t| xb[t] as i32 * wb[t] as i8 as i32)
-                            .sum::<i32>();
-                    }
-                    *sum = acc as f32;
-                }
-                end.plane(c, &sums[..self.flat], &mut out[..self.flat]);
+            for (i, q) in quads[..plane_quads].iter_mut().enumerate() {
+                *q = u32::from_le_bytes(core::array::from_fn(|t| bytes[s * i + t]));
             }
+            for (o, sum) in sums.iter_mut().enumerate() {
+                let mut acc = self.correction[c];
+                for (&off, &wq) in self.offsets.iter().zip(w) {
+                    let (xb, wb) = (quads[o + off].to_le_bytes(), wq.to_le_bytes());
+                    acc += (0..4)
+                        .map(|t| xb[t] as i32 * wb[t] as i8 as i32)
+                        .sum::<i32>();
+                }
+                *sum = acc as f32;
+            }
+            end.plane(c, &sums[..self.flat], &mut out[..self.flat]);
             let dst = &mut y[c * hw_out..(c + 1) * hw_out];
             for oy in 0..g.out_h {
                 let from = oy * self.pitch();
@@ -266,97 +282,180 @@ mod x86 {
     use super::Requantize;
     use std::arch::x86_64::*;
 
-    /// `quads[i]` = the four bytes from `bytes[stride · i]`, eight at a time: each half of a
-    /// register takes 16 bytes and a shuffle picks the four overlapping windows.
+    /// One channel's words straight from its `plane` (`g.h × g.w` i8): word `j` of row `r`
+    /// (`quads[r · row_quads + j]`) holds the four bytes from column `stride · j` of row `r`
+    /// of the bordered plane (`x + 128`, the border `border`). 16 words a block: two
+    /// 64-byte pieces of the input row (or the border) go through a dword permute, which
+    /// puts each 128-bit lane at the right four bytes, and a byte shuffle, which picks the
+    /// overlapping windows. Windows that run past the row's real columns hold whatever is
+    /// there (only zero weights meet them).
     ///
-    /// Safety: AVX2; `bytes` holds `stride · quads.len() + 32` bytes.
-    #[target_feature(enable = "avx2")]
-    pub unsafe fn words(stride: usize, bytes: &[u8], quads: &mut [u32]) {
-        let n = quads.len();
-        let pattern = |s: i8| {
-            let p = |k: i8, t: i8| s * k + t;
-            _mm_setr_epi8(
-                p(0, 0),
-                p(0, 1),
-                p(0, 2),
-                p(0, 3),
-                p(1, 0),
-                p(1, 1),
-                p(1, 2),
-                p(1, 3),
-                p(2, 0),
-                p(2, 1),
-                p(2, 2),
-                p(2, 3),
-                p(3, 0),
-                p(3, 1),
-                p(3, 2),
-                p(3, 3),
-            )
-        };
-        let shuffle = _mm256_broadcastsi128_si256(pattern(stride as i8));
-        let full = n / 8 * 8;
-        let b = bytes.as_ptr();
-        for i in (0..full).step_by(8) {
-            // SAFETY: both 16-byte loads end before `stride · (i + 8) + 16 ≤ bytes.len()`.
+    /// Safety: AVX-512F and BW; `plane` holds `g.h · g.w` bytes, `g.w ≤ 64 · MAX_PIECES`,
+    /// `g.pad_left ≤ 16`, `quads` `rows · row_quads + 16` words for `rows = (g.out_h − 1) ·
+    /// stride + g.kh`, and `stride` is 1 or 2.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn plane_words(
+        g: &super::Geometry,
+        stride: usize,
+        row_quads: usize,
+        border: u8,
+        plane: &[i8],
+        quads: &mut [u32],
+    ) {
+        let s = stride;
+        let rows = (g.out_h - 1) * s + g.kh;
+        let fill = _mm512_set1_epi8(border as i8);
+        let flip = _mm512_set1_epi8(i8::MIN);
+        // Block `m`'s first window starts at input column `16 · m · s − pad_left`: dword
+        // `4 · m · s − e` of the row, `o` bytes in.
+        let e = g.pad_left.div_ceil(4);
+        let o = 4 * e - g.pad_left;
+        // Lane `l` takes dwords `l · s ..= l · s + 3` from there; its window `t'` starts
+        // `o + s · t'` bytes into the lane.
+        let lanes: [i32; 16] = core::array::from_fn(|i| (i / 4 * s + i % 4) as i32);
+        // SAFETY: a plain load of 16 i32.
+        let lanes = unsafe { _mm512_loadu_si512(lanes.as_ptr().cast()) };
+        let windows: [i8; 16] = core::array::from_fn(|i| (o + s * (i / 4) + i % 4) as i8);
+        // SAFETY: a plain load of 16 bytes.
+        let windows = _mm512_broadcast_i32x4(unsafe { _mm_loadu_si128(windows.as_ptr().cast()) });
+        let blocks = row_quads.div_ceil(16);
+        let out = quads.as_mut_ptr();
+        let piece = |iy: usize, k: usize| {
+            if iy >= g.h || 64 * k >= g.w {
+                return fill;
+            }
+            let mask = u64::MAX >> (64 - (g.w - 64 * k).min(64));
+            // SAFETY: the mask keeps the load inside row `iy < g.h` of `plane`.
             let v = unsafe {
-                _mm256_set_m128i(
-                    _mm_loadu_si128(b.add(stride * (i + 4)).cast()),
-                    _mm_loadu_si128(b.add(stride * i).cast()),
-                )
+                _mm512_maskz_loadu_epi8(mask, plane.as_ptr().add(iy * g.w + 64 * k).cast())
             };
-            let q = _mm256_shuffle_epi8(v, shuffle);
-            // SAFETY: `i + 8 ≤ full ≤ quads.len()`.
-            unsafe { _mm256_storeu_si256(quads.as_mut_ptr().add(i).cast(), q) };
-        }
-        for (i, q) in quads.iter_mut().enumerate().skip(full) {
-            *q = u32::from_le_bytes(core::array::from_fn(|t| bytes[stride * i + t]));
+            _mm512_mask_mov_epi8(fill, mask, _mm512_xor_si512(v, flip))
+        };
+        for r in 0..rows {
+            let iy = r.wrapping_sub(g.pad_top);
+            // The row's two pieces, in registers.
+            let (p0, p1) = (piece(iy, 0), piece(iy, 1));
+            for m in 0..blocks {
+                let first = (4 * m * s) as isize - e as isize;
+                let k = first.div_euclid(16);
+                let at = _mm512_add_epi32(lanes, _mm512_set1_epi32((first - 16 * k) as i32));
+                let (a, b) = match k {
+                    -1 => (fill, p0),
+                    0 => (p0, p1),
+                    1 => (p1, fill),
+                    _ => (fill, fill),
+                };
+                let words = _mm512_shuffle_epi8(_mm512_permutex2var_epi32(a, at, b), windows);
+                // SAFETY: `quads` has 16 words of slack; the next row overwrites what spills.
+                unsafe { _mm512_storeu_si512(out.add(r * row_quads + 16 * m).cast(), words) };
+            }
         }
     }
 
-    /// One channel, row by row, 16 outputs a block (the last one of a row masked): its
-    /// words from `bytes`, then `out[oy][ox] = end(correction + Σ_k dot4(quads[oy · pitch
-    /// + ox + offsets[k]], weights[k]))`, requantized in registers as
-    /// [`crate::pointwise::kernel::requantize`] computes it, stored straight into the row.
+    /// One channel, 16 outputs a block, from its words ([`plane_words`]): `out[oy][ox] =
+    /// end(correction + Σ_k dot4(quads[oy · pitch + ox + offsets[k]], weights[k]))`,
+    /// requantized in registers as [`crate::pointwise::kernel::requantize`] computes it.
+    /// Wide rows run row by row, each block stored straight into the row (the last one
+    /// masked); narrow ones (7² maps, where a row would fill half a block) run over the
+    /// flattened plane, `blocks` blocks into `flat`, whose rows are then copied out.
     ///
-    /// Safety: AVX-512F, BW, VL and VNNI; `bytes` holds `stride · plane + 32` bytes, `quads`
-    /// at least `(rows − 1) · pitch + ⌈out_w / 16⌉ · 16 + max(offsets)` words, `out`
-    /// `rows · out_w` bytes, `weights` as long as `offsets`, and `c` a channel of `end`.
+    /// Safety: AVX-512F, BW, VL and VNNI; `quads` holds at least `16 · (blocks + 1) +
+    /// max(offsets)` words, `flat` `16 · blocks` bytes with `(out_h − 1) · pitch + out_w ≤
+    /// 16 · blocks`, `out` `out_h · out_w` bytes, `weights` as many as `offsets`, and `c`
+    /// is a channel of `end`.
     #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni,avx2")]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
     pub unsafe fn channel(
-        stride: usize,
-        bytes: &[u8],
-        quads: &mut [u32],
-        plane: usize,
+        quads: &[u32],
         offsets: &[usize],
         weights: &[i32],
         correction: i32,
         end: &Requantize,
         c: usize,
-        (pitch, out_w): (usize, usize),
+        geometry: (usize, usize, usize),
+        flat: &mut [i8],
         out: &mut [i8],
     ) {
-        // SAFETY: as the contract says.
-        unsafe { words(stride, bytes, &mut quads[..plane]) };
+        let sums = (quads, offsets, weights, correction, end, c);
+        // SAFETY: as the contract says. A fixed tap count unrolls the sums (3×3 and 5×5).
+        unsafe {
+            match offsets.len() {
+                3 => blocks::<3>(sums, geometry, flat, out),
+                10 => blocks::<10>(sums, geometry, flat, out),
+                _ => blocks::<0>(sums, geometry, flat, out),
+            }
+        }
+    }
+
+    type Sums<'a> = (
+        &'a [u32],
+        &'a [usize],
+        &'a [i32],
+        i32,
+        &'a Requantize,
+        usize,
+    );
+
+    /// [`channel`] with `K` groups of four taps (`0`: `offsets.len()`).
+    ///
+    /// Safety: as [`channel`]'s, and `K` is 0 or `offsets.len()`.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+    unsafe fn blocks<const K: usize>(
+        (quads, offsets, weights, correction, end, c): Sums,
+        (pitch, out_w, blocks): (usize, usize, usize),
+        flat: &mut [i8],
+        out: &mut [i8],
+    ) {
+        let n = if K == 0 { offsets.len() } else { K };
+        let (offsets, weights) = (&offsets[..n], &weights[..n]);
         let q = quads.as_ptr();
         let bias = _mm512_set1_epi32(end.bias[c].wrapping_add(correction));
         let scale = _mm512_set1_ps(end.scale[c]);
         let zp = _mm512_set1_epi32(end.zero_point);
         let (lo, hi) = (_mm512_set1_ps(-1e9), _mm512_set1_ps(1e9));
+        let block = |o: usize| {
+            // Two chains, so that the sums' latencies overlap.
+            let (mut even, mut odd) = (bias, _mm512_setzero_si512());
+            for (k, (&off, &w)) in offsets.iter().zip(weights).enumerate() {
+                // SAFETY: `o + off + 16 ≤ quads.len()` by the contract.
+                let x = unsafe { _mm512_loadu_si512(q.add(o + off).cast()) };
+                if k % 2 == 0 {
+                    even = _mm512_dpbusd_epi32(even, x, _mm512_set1_epi32(w));
+                } else {
+                    odd = _mm512_dpbusd_epi32(odd, x, _mm512_set1_epi32(w));
+                }
+            }
+            let f = _mm512_mul_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(even, odd)), scale);
+            // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
+            let r = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
+            _mm512_cvtsepi32_epi8(_mm512_add_epi32(r, zp))
+        };
+        let rows = out.len() / out_w.max(1);
+        if blocks < rows * out_w.div_ceil(16) {
+            for b in 0..blocks {
+                let bytes = block(16 * b);
+                // SAFETY: `16 · blocks ≤ flat.len()` by the contract.
+                unsafe { _mm_storeu_si128(flat.as_mut_ptr().add(16 * b).cast(), bytes) };
+            }
+            let mask = (u32::MAX >> (32 - out_w.min(16))) as u16;
+            for (oy, row) in out.chunks_exact_mut(out_w).enumerate() {
+                if out_w > 16 {
+                    row.copy_from_slice(&flat[oy * pitch..oy * pitch + out_w]);
+                    continue;
+                }
+                // SAFETY: the mask keeps both inside the row: `oy · pitch + out_w ≤ 16 ·
+                // blocks` by the contract.
+                unsafe {
+                    let v = _mm_maskz_loadu_epi8(mask, flat.as_ptr().add(oy * pitch).cast());
+                    _mm_mask_storeu_epi8(row.as_mut_ptr().cast(), mask, v);
+                }
+            }
+            return;
+        }
         for (oy, row) in out.chunks_exact_mut(out_w).enumerate() {
             for bx in (0..out_w).step_by(16) {
-                let o = oy * pitch + bx;
-                let mut acc = bias;
-                for (&off, &w) in offsets.iter().zip(weights) {
-                    // SAFETY: `o + off + 16 ≤ quads.len()` by the contract.
-                    let x = unsafe { _mm512_loadu_si512(q.add(o + off).cast()) };
-                    acc = _mm512_dpbusd_epi32(acc, x, _mm512_set1_epi32(w));
-                }
-                let f = _mm512_mul_ps(_mm512_cvtepi32_ps(acc), scale);
-                // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
-                let r = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
-                let bytes = _mm512_cvtsepi32_epi8(_mm512_add_epi32(r, zp));
+                let bytes = block(oy * pitch + bx);
                 let mask = (u32::MAX >> (32 - (out_w - bx).min(16))) as u16;
                 // SAFETY: the mask keeps the store inside the row.
                 unsafe { _mm_mask_storeu_epi8(row.as_mut_ptr().add(bx).cast(), mask, bytes) };
@@ -423,6 +522,13 @@ mod tests {
             (8, (28, 28), 5, 2, 2, 0),
             (3, (13, 11), 3, 2, 1, 40),
             (2, (6, 30), 3, 1, 0, -7),
+            // Flattened blocks with 3 and 10 groups, and the generic count (7×7, 9×9).
+            (6, (7, 7), 3, 1, 1, 9),
+            (4, (7, 7), 7, 1, 3, -100),
+            (3, (12, 12), 9, 1, 4, 1),
+            // Rows of two pieces, both strides.
+            (3, (9, 70), 3, 1, 1, 5),
+            (2, (10, 128), 5, 2, 2, -9),
         ] {
             let g =
                 kernel::Geometry::strided(c, h, w, (k, k), (pad, pad), (pad, pad), (s, s)).unwrap();
@@ -448,8 +554,12 @@ mod tests {
         assert!(Int8Kernel::new(g, &[0; 36], 0).is_none());
         let g = kernel::Geometry::new(4, 9, 9, (3, 3), (1, 1), (1, 1)).unwrap();
         assert!(Int8Kernel::new(g, &[200; 36], 0).is_none());
+        let padded = kernel::Geometry::new(1, 9, 9, (3, 3), (1, 1), (17, 1)).unwrap();
+        assert!(Int8Kernel::new(padded, &[0; 9], 0).is_none());
         assert!(Int8Kernel::new(g, &[0; 35], 0).is_none());
         assert!(Int8Kernel::new(g, &[0; 36], 128).is_none());
+        let wide = kernel::Geometry::new(1, 2, 64 * MAX_PIECES + 1, (3, 3), (1, 1), (1, 1));
+        assert!(Int8Kernel::new(wide.unwrap(), &[0; 9], 0).is_none());
         let kernel = Int8Kernel::new(g, &[1; 36], 0).unwrap();
         let end = Requantize::new(vec![0; 4], vec![1.0; 4], 0).unwrap();
         let mut y = vec![0i8; 4 * 81];
