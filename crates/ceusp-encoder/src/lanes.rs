@@ -98,10 +98,22 @@ fn split_avx512(row: &[f32], evens: &mut [f32], odds: &mut [f32]) -> usize {
     k
 }
 
-/// x86-64 (AVX2).
+/// x86-64 (AVX2, AVX-512F).
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod x86 {
     use core::arch::x86_64::*;
+
+    /// Sixteen finite floats to i8 as [`crate::pointwise::kernel::requantize`] computes
+    /// them: bounded to ±1e9 (integers, so bounding before rounding is bounding after),
+    /// rounded half to even (the default MXCSR mode Rust assumes), plus the zero point,
+    /// saturated by `vpmovsdb`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub(crate) fn quantize_i8x16(f: __m512, zero_point: __m512i) -> __m128i {
+        let (lo, hi) = (_mm512_set1_ps(-1e9), _mm512_set1_ps(1e9));
+        let q = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
+        _mm512_cvtsepi32_epi8(_mm512_add_epi32(q, zero_point))
+    }
 
     /// Eight i32 lanes saturated to i8, as the bytes of a `u64` (lane 0 lowest): the
     /// saturating packs are the clamp to `-128..=127`. (Lanes 0–3 land in the low 32

@@ -90,10 +90,9 @@ pub fn quantize_i8(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
     quantize(xs, scale, zero_point, ys)
 }
 
-/// 16 at a time: the product clamped to ±1e9 (an integer, so clamping before rounding is
-/// clamping after), converted with the default rounding (half to even), NaN lanes masked
-/// to 0, then the zero point and a saturating narrowing. The compiler's own loop took
-/// about 1 ns an element (Rust's saturating `as i32` does not vectorise on x86).
+/// 16 at a time: NaN products set to 0, then [`crate::lanes::x86::quantize_i8x16`]
+/// (bounded, rounded half to even, the zero point, saturated). The compiler's own loop
+/// took about 1 ns an element (Rust's saturating `as i32` does not vectorise on x86).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(unsafe_code)]
@@ -101,18 +100,13 @@ fn quantize_avx512(xs: &[f32], scale: f32, zero_point: i8, ys: &mut [i8]) {
     use std::arch::x86_64::*;
     let n = xs.len().min(ys.len());
     let full = n / 16 * 16;
-    let (s, lo, hi) = (
-        _mm512_set1_ps(scale),
-        _mm512_set1_ps(-1e9),
-        _mm512_set1_ps(1e9),
-    );
+    let s = _mm512_set1_ps(scale);
     let z = _mm512_set1_epi32(zero_point as i32);
     for i in (0..full).step_by(16) {
         // SAFETY: `i + 16 ≤ full ≤ xs.len()`.
         let v = _mm512_mul_ps(unsafe { _mm512_loadu_ps(xs.as_ptr().add(i)) }, s);
         let ordered = _mm512_cmp_ps_mask::<_CMP_ORD_Q>(v, v);
-        let q = _mm512_maskz_cvtps_epi32(ordered, _mm512_max_ps(_mm512_min_ps(v, hi), lo));
-        let b = _mm512_cvtsepi32_epi8(_mm512_add_epi32(q, z));
+        let b = crate::lanes::x86::quantize_i8x16(_mm512_maskz_mov_ps(ordered, v), z);
         // SAFETY: `i + 16 ≤ full ≤ ys.len()`.
         unsafe { _mm_storeu_si128(ys.as_mut_ptr().add(i).cast(), b) };
     }

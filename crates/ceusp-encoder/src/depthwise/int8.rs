@@ -280,6 +280,7 @@ impl Int8Kernel {
 #[allow(unsafe_code)]
 mod x86 {
     use super::Requantize;
+    use crate::lanes::x86::quantize_i8x16;
     use std::arch::x86_64::*;
 
     /// One channel's words straight from its `plane` (`g.h × g.w` i8): word `j` of row `r`
@@ -413,7 +414,6 @@ mod x86 {
         let bias = _mm512_set1_epi32(end.bias[c].wrapping_add(correction));
         let scale = _mm512_set1_ps(end.scale[c]);
         let zp = _mm512_set1_epi32(end.zero_point);
-        let (lo, hi) = (_mm512_set1_ps(-1e9), _mm512_set1_ps(1e9));
         let block = |o: usize| {
             // Two chains, so that the sums' latencies overlap.
             let (mut even, mut odd) = (bias, _mm512_setzero_si512());
@@ -427,9 +427,7 @@ mod x86 {
                 }
             }
             let f = _mm512_mul_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(even, odd)), scale);
-            // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
-            let r = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
-            _mm512_cvtsepi32_epi8(_mm512_add_epi32(r, zp))
+            quantize_i8x16(f, zp)
         };
         let rows = out.len() / out_w.max(1);
         if blocks < rows * out_w.div_ceil(16) {

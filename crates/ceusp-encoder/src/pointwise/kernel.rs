@@ -411,6 +411,7 @@ mod avx2 {
 #[cfg(target_arch = "x86_64")]
 mod vnni {
     use super::{Pointwise, VNNI_PIXELS, VNNI_ROWS};
+    use crate::lanes::x86::quantize_i8x16;
     use core::arch::x86_64::*;
     use std::cell::RefCell;
 
@@ -558,7 +559,6 @@ mod vnni {
             }
         }
         let zp = _mm512_set1_epi32(pw.zero_point);
-        let (lo, hi) = (_mm512_set1_ps(-1e9), _mm512_set1_ps(1e9));
         for (r, row) in acc.iter().enumerate() {
             if r >= rows {
                 continue;
@@ -567,10 +567,7 @@ mod vnni {
             let scale = _mm512_set1_ps(pw.scale[m]);
             for (b, &a) in row.iter().enumerate() {
                 let f = _mm512_mul_ps(_mm512_cvtepi32_ps(a), scale);
-                // Rounds to nearest, ties to even (the default MXCSR mode Rust assumes).
-                let q = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_min_ps(f, hi), lo));
-                // `vpmovsdb`: the saturating narrowing, i.e. the clamp to i8.
-                let q8 = _mm512_cvtsepi32_epi8(_mm512_add_epi32(q, zp));
+                let q8 = quantize_i8x16(f, zp);
                 let start = (block + b) * VNNI_PIXELS;
                 let n = (pixels - start).min(VNNI_PIXELS);
                 // A masked store of the block's `n` bytes (a `copy_from_slice` of a
