@@ -225,7 +225,8 @@ impl Int8Kernel {
                 unsafe {
                     let dst = &mut y[c * hw_out..(c + 1) * hw_out];
                     let w = &self.weights[c * groups..(c + 1) * groups];
-                    x86::plane_words(g, s, self.row_quads, self.border, plane, quads);
+                    let layout = (s, self.rows, self.row_quads);
+                    x86::plane_words(g, layout, self.border, plane, quads);
                     x86::channel(
                         &quads[..],
                         &self.offsets,
@@ -292,19 +293,16 @@ mod x86 {
     /// there (only zero weights meet them).
     ///
     /// Safety: AVX-512F and BW; `plane` holds `g.h · g.w` bytes, `g.w ≤ 64 · MAX_PIECES`,
-    /// `g.pad_left ≤ 16`, `quads` `rows · row_quads + 16` words for `rows = (g.out_h − 1) ·
-    /// stride + g.kh`, and `stride` is 1 or 2.
+    /// `g.pad_left ≤ 16`, `quads` `rows · row_quads + 16` words, and `stride` is 1 or 2.
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn plane_words(
         g: &super::Geometry,
-        stride: usize,
-        row_quads: usize,
+        (stride, rows, row_quads): (usize, usize, usize),
         border: u8,
         plane: &[i8],
         quads: &mut [u32],
     ) {
         let s = stride;
-        let rows = (g.out_h - 1) * s + g.kh;
         let fill = _mm512_set1_epi8(border as i8);
         let flip = _mm512_set1_epi8(i8::MIN);
         // Block `m`'s first window starts at input column `16 · m · s − pad_left`: dword
